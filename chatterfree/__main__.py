@@ -1,0 +1,3 @@
+from chatterfree.orchestrator.cli import main
+
+raise SystemExit(main())

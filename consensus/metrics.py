@@ -1,0 +1,106 @@
+"""Metrics of a run: formation error, settling time, chattering, peaks, no-slip residual."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import no_slip_residual
+
+
+def formation_errors(poses: np.ndarray, leader: np.ndarray, offsets) -> np.ndarray:
+    """(K+1, N) distance of each robot from leader + its offset (world frame)."""
+    off = np.asarray(offsets, dtype=np.float64)
+    d = poses[:, :, :2] - leader[:, None, :2] - off[None, :, :]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def settling_time(err: np.ndarray, dt: float, tol: float) -> float | None:
+    """First time after which the worst error stays below tol to the end, or None."""
+    worst = err.max(axis=1) if err.ndim == 2 else err
+    above = np.nonzero(worst >= tol)[0]
+    if above.size == 0:
+        return 0.0
+    last = int(above[-1])
+    if last == worst.size - 1:
+        return None
+    return (last + 1) * dt
+
+
+def steady_window(ticks: int, fraction: float) -> slice:
+    """The last `fraction` of the ticks (at least two samples)."""
+    start = min(max(0, ticks - max(2, int(round(ticks * fraction)))), max(0, ticks - 2))
+    return slice(start, ticks)
+
+
+def total_variation_per_s(signal: np.ndarray, dt: float) -> np.ndarray:
+    """Sum |x_{k+1} - x_k| over the samples, divided by their duration; per column."""
+    if signal.shape[0] < 2:
+        return np.zeros(signal.shape[1:])
+    return np.abs(np.diff(signal, axis=0)).sum(axis=0) / ((signal.shape[0] - 1) * dt)
+
+
+def high_frequency_share(signal: np.ndarray, fraction_of_nyquist: float = 0.2) -> np.ndarray:
+    """Share of spectral power (mean removed) above fraction x Nyquist, per column (0 if flat)."""
+    x = signal - signal.mean(axis=0, keepdims=True)
+    spec = np.abs(np.fft.rfft(x, axis=0)) ** 2
+    freqs = np.fft.rfftfreq(x.shape[0])  # in cycles per sample; Nyquist = 0.5
+    total = spec[1:].sum(axis=0)
+    high = spec[freqs > 0.5 * fraction_of_nyquist].sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(total > 0, high / np.where(total > 0, total, 1.0), 0.0)
+    return share
+
+
+def chattering(applied: np.ndarray, dt: float, fraction: float) -> dict:
+    """TV/s and high-frequency share of v and omega over the steady-state window, worst robot."""
+    win = applied[steady_window(applied.shape[0], fraction)]
+    tv = total_variation_per_s(win, dt)  # (N, 2)
+    hf = high_frequency_share(win)
+    return {
+        "tv_per_s": {"v": float(tv[:, 0].max()), "omega": float(tv[:, 1].max())},
+        "tv_per_s_per_robot": {"v": [float(x) for x in tv[:, 0]], "omega": [float(x) for x in tv[:, 1]]},
+        "hf_power_share": {"v": float(hf[:, 0].max()), "omega": float(hf[:, 1].max())},
+        "steady_window_s": [float(win.shape[0] and (applied.shape[0] - win.shape[0]) * dt), float(applied.shape[0] * dt)],
+    }
+
+
+def peaks(applied: np.ndarray) -> dict:
+    return {"max_abs_v": float(np.abs(applied[:, :, 0]).max()), "max_abs_omega": float(np.abs(applied[:, :, 1]).max())}
+
+
+def min_pairwise_distance(poses: np.ndarray) -> float | None:
+    n = poses.shape[1]
+    if n < 2:
+        return None
+    xy = poses[:, :, :2]
+    best = np.inf
+    for i in range(n):
+        d = np.hypot(*(xy[:, i + 1 :, :] - xy[:, i : i + 1, :]).transpose(2, 0, 1))
+        if d.size:
+            best = min(best, float(d.min()))
+    return best
+
+
+def min_obstacle_clearance(poses: np.ndarray, obstacles) -> float | None:
+    """Smallest distance from any robot centre to any obstacle surface (negative = inside)."""
+    if not obstacles:
+        return None
+    best = np.inf
+    for o in obstacles:
+        d = np.hypot(poses[:, :, 0] - o.center[0], poses[:, :, 1] - o.center[1]) - o.radius
+        best = min(best, float(d.min()))
+    return best
+
+
+__all__ = [
+    "formation_errors",
+    "settling_time",
+    "steady_window",
+    "total_variation_per_s",
+    "high_frequency_share",
+    "chattering",
+    "peaks",
+    "min_pairwise_distance",
+    "min_obstacle_clearance",
+    "no_slip_residual",
+]

@@ -1,0 +1,565 @@
+"""Scenarios: TOML files loaded into frozen dataclasses, with errors that name the key.
+
+A scenario is the whole experiment: robots (initial pose, formation offset, pinning weight),
+the graph and its changes over time, the leader, the law and its gains, and sampling.
+``load_scenario`` accepts a built-in name (see ``builtin_names``) or a path to a file.
+Every error is a :class:`ScenarioError` whose message names the file, the key and what was
+expected, on one line.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .agent import FEEDFORWARD, AgentConfig
+from .formation import FORMATIONS, FormationMode
+from .graph import GraphError, validate_edges, validate_pins
+from .kinematics import Limits
+from .laws import DISCRETISATIONS, LAWS, Law, LawError, make_law
+from .topology import (
+    EVENT_OPS,
+    LOSS_MODELS,
+    GraphSpec,
+    LinkEvent,
+    LossModel,
+    Segment,
+    TopologySpec,
+    union_edges,
+)
+
+LEADER_KINDS = ("circle", "figure8", "waypoints", "straight", "apf")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names source, key and expectation."""
+
+
+@dataclass(frozen=True)
+class Robot:
+    id: int
+    pose: tuple[float, float, float]
+    offset: tuple[float, float]
+    pin: float
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    center: tuple[float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class LeaderSpec:
+    kind: str
+    params: tuple[tuple[str, Any], ...]  # sorted (key, value) pairs, values as loaded
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return dict(self.params).get(key, default)
+
+
+@dataclass(frozen=True)
+class LawSpec:
+    kind: str
+    discretisation: str
+    gamma: float
+    p: float
+    q: float
+    u1: tuple[float, float]  # (alpha, beta) for channel 1 (u1: omega / x)
+    u2: tuple[float, float]  # (alpha, beta) for channel 2 (u2: xi2' / y)
+
+    def laws(self) -> tuple[Law, Law]:
+        return (
+            make_law(self.kind, *self.u1, gamma=self.gamma, p=self.p, q=self.q),
+            make_law(self.kind, *self.u2, gamma=self.gamma, p=self.p, q=self.q),
+        )
+
+
+@dataclass(frozen=True)
+class Analysis:
+    settle_tol: float = 0.05
+    steady_fraction: float = 1.0 / 3.0
+    rho: float = 0.0
+    paper_k: float = 1.0
+    target_settle: float = 7.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    dt: float
+    duration: float
+    seed: int
+    robots: tuple[Robot, ...]
+    topology: TopologySpec
+    formation: FormationMode
+    feedforward: str
+    law: LawSpec
+    leader: LeaderSpec
+    limits: Limits
+    obstacles: tuple[Obstacle, ...]
+    analysis: Analysis
+    source: str = field(default="", compare=False)  # the TOML text it was loaded from
+    origin: str = field(default="", compare=False)  # built-in name or file path
+
+    @property
+    def n(self) -> int:
+        return len(self.robots)
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def edge_list(self) -> tuple[tuple[int, int], ...]:
+        return union_edges(self.topology)
+
+    @property
+    def offsets(self) -> tuple[tuple[float, float], ...]:
+        return tuple(r.offset for r in self.robots)
+
+    @property
+    def base_edges(self):
+        return self.topology.segments[0].graph.edges
+
+    @property
+    def base_pins(self) -> tuple[float, ...]:
+        return self.topology.segments[0].graph.pins
+
+    def neighbours(self, i: int) -> tuple[int, ...]:
+        """Every robot that is robot i's neighbour in any segment (what it subscribes to)."""
+        return tuple(sorted({j if a == i else a for a, j in self.edge_list if i in (a, j)}))
+
+    def ever_pinned(self, i: int) -> bool:
+        return any(seg.graph.pins[i - 1] > 0 for seg in self.topology.segments)
+
+    def agent_config(self, i: int) -> AgentConfig:
+        return AgentConfig(
+            id=i,
+            offset=self.robots[i - 1].offset,
+            neighbour_offsets={j: self.robots[j - 1].offset for j in self.neighbours(i)},
+            formation=self.formation,
+            laws=self.law.laws(),
+            discretisation=self.law.discretisation,
+            dt=self.dt,
+            feedforward=self.feedforward,
+        )
+
+
+# --------------------------------------------------------------------------------------
+class _Reader:
+    """Typed access to a TOML table that records which keys were used."""
+
+    def __init__(self, data: dict, where: str, src: str) -> None:
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{src}: {where or 'top level'}: expected a table, got {type(data).__name__}")
+        self.data = data
+        self.where = where
+        self.src = src
+        self.used: set[str] = set()
+
+    def _key(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key: str, expected: str, got: Any = None) -> ScenarioError:
+        tail = "" if got is None else f", got {got!r}"
+        return ScenarioError(f"{self.src}: {self._key(key)}: expected {expected}{tail}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = ...) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is ...:
+                raise ScenarioError(f"{self.src}: {self._key(key)}: missing (required)")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: Any = ..., *, positive: bool = False, nonneg: bool = False) -> float:
+        v = self.raw(key, default)
+        if v is None:
+            return v
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(key, "a number", v)
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(key, "a finite number", v)
+        if positive and not v > 0:
+            raise self.fail(key, "a number > 0", v)
+        if nonneg and v < 0:
+            raise self.fail(key, "a number >= 0", v)
+        return v
+
+    def integer(self, key: str, default: Any = ...) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.fail(key, "an integer", v)
+        return v
+
+    def string(self, key: str, default: Any = ..., *, choices: tuple[str, ...] | None = None) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise self.fail(key, "a string", v)
+        if choices is not None and v not in choices:
+            raise self.fail(key, "one of " + ", ".join(repr(c) for c in choices), v)
+        return v
+
+    def boolean(self, key: str, default: Any = ...) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(key, "true or false", v)
+        return v
+
+    def vector(self, key: str, length: int | None, default: Any = ...) -> tuple[float, ...]:
+        v = self.raw(key, default)
+        if not isinstance(v, list) or (length is not None and len(v) != length):
+            what = f"a list of {length} numbers" if length else "a list of numbers"
+            raise self.fail(key, what, v)
+        out = []
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(float(x)):
+                raise self.fail(key, (f"a list of {length} finite numbers" if length else "finite numbers"), v)
+            out.append(float(x))
+        return tuple(out)
+
+    def table(self, key: str, required: bool = False) -> "_Reader":
+        v = self.raw(key, ... if required else {})
+        if not isinstance(v, dict):
+            raise self.fail(key, "a table", v)
+        return _Reader(v, self._key(key), self.src)
+
+    def tables(self, key: str, required: bool = False) -> list["_Reader"]:
+        v = self.raw(key, ... if required else [])
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise self.fail(key, "an array of tables", v)
+        return [_Reader(x, f"{self._key(key)}[{i}]", self.src) for i, x in enumerate(v)]
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            raise ScenarioError(f"{self.src}: {self._key(extra[0])}: unknown key")
+
+
+def _edges(r: _Reader, key: str, n: int) -> tuple[tuple[int, int, float], ...]:
+    raw = r.raw(key)
+    if not isinstance(raw, list):
+        raise r.fail(key, "a list of [i, j] or [i, j, weight]", raw)
+    out = []
+    for e in raw:
+        ok = isinstance(e, list) and len(e) in (2, 3)
+        ok = ok and all(isinstance(x, int) and not isinstance(x, bool) for x in e[:2])
+        if ok and len(e) == 3:
+            ok = isinstance(e[2], (int, float)) and not isinstance(e[2], bool)
+        if not ok:
+            raise r.fail(key, "a list of [i, j] or [i, j, weight] with integer robot ids", e)
+        out.append((int(e[0]), int(e[1]), float(e[2]) if len(e) == 3 else 1.0))
+    try:
+        validate_edges(n, out)
+    except GraphError as exc:
+        raise ScenarioError(f"{r.src}: {r._key(key)}: {exc}") from None
+    return tuple(out)
+
+
+def _pins(r: _Reader, key: str, n: int, default_pins: tuple[float, ...]) -> tuple[float, ...]:
+    """pins = [[robot, weight], ...] (robots not listed are unpinned)."""
+    if not r.has(key):
+        r.used.add(key)
+        return default_pins
+    raw = r.raw(key)
+    pins = [0.0] * n
+    if not isinstance(raw, list):
+        raise r.fail(key, "a list of [robot, weight]", raw)
+    for e in raw:
+        ok = isinstance(e, list) and len(e) == 2 and isinstance(e[0], int) and not isinstance(e[0], bool)
+        ok = ok and isinstance(e[1], (int, float)) and not isinstance(e[1], bool)
+        if not ok:
+            raise r.fail(key, "a list of [robot, weight]", e)
+        if not 1 <= e[0] <= n:
+            raise r.fail(key, f"robot ids in 1..{n}", e[0])
+        pins[e[0] - 1] = float(e[1])
+    try:
+        validate_pins(n, pins)
+    except GraphError as exc:
+        raise ScenarioError(f"{r.src}: {r._key(key)}: {exc}") from None
+    return tuple(pins)
+
+
+def _topology(top: _Reader, n: int, base: GraphSpec, duration: float) -> TopologySpec:
+    t = top.table("topology")
+    segments = [Segment(0.0, base)]
+    dwell = None
+    cycle = 1
+    has_sched = t.has("segments")
+    has_switch = t.has("switching")
+    if has_sched and has_switch:
+        raise t.fail("switching", "either segments or switching, not both")
+    if has_sched:
+        for s in t.tables("segments"):
+            start = s.number("from", nonneg=True)
+            edges = _edges(s, "edges", n)
+            pins = _pins(s, "pins", n, base.pins)
+            s.done()
+            if start == 0.0:
+                segments[0] = Segment(0.0, GraphSpec(edges, pins))
+            else:
+                if start <= segments[-1].start:
+                    raise s.fail("from", f"a time after the previous segment ({segments[-1].start} s)", start)
+                segments.append(Segment(start, GraphSpec(edges, pins)))
+    if has_switch:
+        sw = t.table("switching")
+        dwell = sw.number("dwell", positive=True)
+        graphs = []
+        for g in sw.tables("graphs", required=True):
+            graphs.append(GraphSpec(_edges(g, "edges", n), _pins(g, "pins", n, base.pins)))
+            g.done()
+        sw.done()
+        if not graphs:
+            raise sw.fail("graphs", "at least one graph")
+        cycle = len(graphs)
+        count = int(math.ceil(duration / dwell - 1e-9))
+        segments = [Segment(idx * dwell, graphs[idx % cycle]) for idx in range(max(count, 1))]
+    loss = LossModel()
+    if t.has("loss"):
+        lr = t.table("loss")
+        kind = lr.string("model", choices=LOSS_MODELS)
+        if kind == "bernoulli":
+            loss = LossModel(kind, p=_prob(lr, "p"), leader_links=lr.boolean("leader_links", True))
+        elif kind == "gilbert-elliott":
+            loss = LossModel(
+                kind,
+                p_good_to_bad=_prob(lr, "p_good_to_bad"),
+                p_bad_to_good=_prob(lr, "p_bad_to_good"),
+                loss_good=_prob(lr, "loss_good", 0.0),
+                loss_bad=_prob(lr, "loss_bad", 1.0),
+                leader_links=lr.boolean("leader_links", True),
+            )
+        lr.done()
+    events = []
+    for ev in t.tables("events"):
+        op = ev.string("op", choices=EVENT_OPS[:3])
+        start = ev.number("from", nonneg=True)
+        end = ev.number("until", None)
+        if end is not None and end <= start:
+            raise ev.fail("until", f"a time after from = {start}", end)
+        edge = robot = None
+        if op == "drop":
+            e = ev.raw("edge")
+            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in e)):
+                raise ev.fail("edge", "[i, j]", e)
+            for x in e:
+                if not 1 <= x <= n:
+                    raise ev.fail("edge", f"robot ids in 1..{n}", e)
+            edge = (e[0], e[1])
+        else:
+            robot = ev.integer("robot")
+            if not 1 <= robot <= n:
+                raise ev.fail("robot", f"a robot id in 1..{n}", robot)
+        ev.done()
+        events.append(LinkEvent(op, start, end, edge, robot))
+    t.done()
+    return TopologySpec(tuple(segments), dwell, cycle, loss, tuple(events))
+
+
+def _prob(r: _Reader, key: str, default: Any = ...) -> float:
+    v = r.number(key, default)
+    if not 0.0 <= v <= 1.0:
+        raise r.fail(key, "a probability in [0, 1]", v)
+    return v
+
+
+def _leader(r: _Reader) -> LeaderSpec:
+    kind = r.string("kind", choices=LEADER_KINDS)
+    params: dict[str, Any] = {}
+    for key in sorted(set(r.data) - {"kind"}):
+        if key in ("center", "start", "goal"):
+            params[key] = r.vector(key, 2)
+        elif key == "points":
+            raw = r.raw(key)
+            if not isinstance(raw, list) or len(raw) < 2:
+                raise r.fail(key, "a list of at least two [x, y] points", raw)
+            pts = []
+            for p in raw:
+                if not (isinstance(p, list) and len(p) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in p)):
+                    raise r.fail(key, "points as [x, y] with finite numbers", p)
+                pts.append((float(p[0]), float(p[1])))
+            params[key] = tuple(pts)
+        else:
+            params[key] = r.number(key)
+    allowed = {
+        "circle": {"radius", "omega", "center", "phase"},
+        "figure8": {"a", "b", "omega", "center"},
+        "waypoints": {"points", "speed", "turn_rate"},
+        "straight": {"start", "heading", "speed"},
+        "apf": {"start", "heading", "goal", "v_max", "omega_max", "k_att", "k_rep", "influence", "goal_tol", "heading_gain"},
+    }[kind]
+    required = {
+        "circle": {"radius", "omega"},
+        "figure8": {"a", "b", "omega"},
+        "waypoints": {"points", "speed"},
+        "straight": {"speed"},
+        "apf": {"start", "goal"},
+    }[kind]
+    for key in params:
+        if key not in allowed:
+            raise ScenarioError(f"{r.src}: {r._key(key)}: unknown key for leader kind {kind!r}")
+    for key in required:
+        if key not in params:
+            raise ScenarioError(f"{r.src}: {r._key(key)}: missing (required for leader kind {kind!r})")
+    for key in ("radius", "speed", "a", "b", "turn_rate", "v_max", "omega_max", "influence", "goal_tol"):
+        if key in params and not params[key] > 0:
+            raise r.fail(key, "a number > 0", params[key])
+    if kind in ("circle", "figure8") and params["omega"] == 0:
+        raise r.fail("omega", "a non-zero angular rate", 0.0)
+    return LeaderSpec(kind, tuple(sorted(params.items())))
+
+
+def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
+    """Parse and validate scenario TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    top = _Reader(data, "", src)
+    name = top.string("name", Path(src).stem)
+    description = top.string("description", "")
+    dt = top.number("dt", positive=True)
+    duration = top.number("duration", positive=True)
+    if duration < dt:
+        raise top.fail("duration", f"a duration >= dt ({dt})", duration)
+    if duration / dt > 10_000_000:
+        raise top.fail("duration", "at most 1e7 ticks (duration / dt)", duration)
+    seed = top.integer("seed", 0)
+    if not 0 <= seed < 2**63:
+        raise top.fail("seed", "an integer in [0, 2^63)", seed)
+
+    robot_tables = top.tables("robots", required=True)
+    if not robot_tables:
+        raise top.fail("robots", "at least one robot")
+    robots = []
+    for idx, rt in enumerate(robot_tables, start=1):
+        rid = rt.integer("id", idx)
+        if rid != idx:
+            raise rt.fail("id", f"{idx} (robots are numbered 1..n in the order listed)", rid)
+        pose = rt.vector("pose", 3)
+        offset = rt.vector("offset", 2)
+        pin = rt.number("pin", 0.0, nonneg=True)
+        rt.done()
+        robots.append(Robot(idx, pose, offset, pin))
+    n = len(robots)
+
+    gr = top.table("graph", required=True)
+    base = GraphSpec(_edges(gr, "edges", n), tuple(r.pin for r in robots))
+    gr.done()
+    topology = _topology(top, n, base, duration)
+
+    fr = top.table("formation")
+    kind = fr.string("kind", "chained", choices=FORMATIONS)
+    k0 = fr.number("k0", 1.0, positive=True)
+    lookahead = fr.number("lookahead", 0.2, positive=True)
+    feedforward = fr.string("feedforward", "broadcast", choices=FEEDFORWARD)
+    fr.done()
+
+    lr = top.table("law", required=True)
+    lkind = lr.string("kind", "continuous", choices=LAWS)
+    disc = lr.string("discretisation", "implicit-network", choices=DISCRETISATIONS)
+    gamma = lr.number("gamma", 0.5)
+    p = lr.number("p", 1.5)
+    q = lr.number("q", 0.5)
+    chans = []
+    for ch in ("u1", "u2"):
+        c = lr.table(ch, required=True)
+        chans.append((c.number("alpha"), c.number("beta")))
+        c.done()
+    lr.done()
+    law = LawSpec(lkind, disc, gamma, p, q, chans[0], chans[1])
+    try:
+        law.laws()
+    except LawError as exc:
+        raise ScenarioError(f"{src}: law: {exc}") from None
+
+    leader = _leader(top.table("leader", required=True))
+
+    lim = top.table("limits")
+    limits = Limits(
+        v_max=lim.number("v_max", None, positive=True),
+        omega_max=lim.number("omega_max", None, positive=True),
+        accel_max=lim.number("accel_max", None, positive=True),
+        alpha_max=lim.number("alpha_max", None, positive=True),
+    )
+    lim.done()
+
+    obstacles = []
+    for ot in top.tables("obstacles"):
+        obstacles.append(Obstacle(ot.vector("center", 2), ot.number("radius", positive=True)))
+        ot.done()
+
+    ar = top.table("analysis")
+    analysis = Analysis(
+        settle_tol=ar.number("settle_tol", 0.05, positive=True),
+        steady_fraction=ar.number("steady_fraction", 1.0 / 3.0, positive=True),
+        rho=ar.number("rho", 0.0, nonneg=True),
+        paper_k=ar.number("paper_k", 1.0, positive=True),
+        target_settle=ar.number("target_settle", 7.0, positive=True),
+    )
+    if analysis.steady_fraction > 1.0:
+        raise ar.fail("steady_fraction", "a fraction in (0, 1]", analysis.steady_fraction)
+    ar.done()
+    top.done()
+
+    turn_sign = 1.0
+    formation = FormationMode(kind=kind, k0=k0, turn_sign=turn_sign, lookahead=lookahead)
+    sc = Scenario(
+        name=name,
+        description=description,
+        dt=dt,
+        duration=duration,
+        seed=seed,
+        robots=tuple(robots),
+        topology=topology,
+        formation=formation,
+        feedforward=feedforward,
+        law=law,
+        leader=leader,
+        limits=limits,
+        obstacles=tuple(obstacles),
+        analysis=analysis,
+        source=text,
+        origin=src,
+    )
+    from .references import check_leader_for_formation  # late import: references needs Scenario
+
+    return check_leader_for_formation(sc)
+
+
+def builtin_names() -> list[str]:
+    files = resources.files("chatterfree.consensus").joinpath("scenarios")
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    f = resources.files("chatterfree.consensus").joinpath("scenarios", f"{name}.toml")
+    if not f.is_file():
+        raise ScenarioError(f"unknown scenario {name!r}: not a built-in ({', '.join(builtin_names())}) and not a file")
+    return f.read_text(encoding="utf-8")
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    path = Path(name_or_path)
+    if name_or_path in builtin_names():
+        return parse_scenario(builtin_text(name_or_path), name_or_path)
+    if path.suffix == ".toml" or path.exists() or "/" in name_or_path:
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError(f"{name_or_path}: no such file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{name_or_path}: cannot read: {exc}") from None
+        return parse_scenario(text, str(path))
+    return parse_scenario(builtin_text(name_or_path), name_or_path)

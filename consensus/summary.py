@@ -1,0 +1,187 @@
+"""summary.json as a pure function of a scenario and a trace.
+
+The in-process engine, the co-simulation's recorder and ``chatterfree summarize`` on an MCAP
+log all call :func:`build_summary`; wall-time fields (``wall_s``, ``ticks_per_s``,
+``processes``) are added by the caller and are the only ones that may differ.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .gains import bound_settling_time
+from .graph import m_matrix, unreachable_from_leader
+from .metrics import (
+    chattering,
+    formation_errors,
+    min_obstacle_clearance,
+    min_pairwise_distance,
+    no_slip_residual,
+    peaks,
+    settling_time,
+)
+from .topology import connectivity_report
+from .trace import Trace, trajectory_sha256
+
+WALL_FIELDS = ("wall_s", "ticks_per_s", "processes", "created_unix")
+
+
+def consensus_disagreement(sc, poses0: np.ndarray, leader0) -> np.ndarray:
+    """(n, 2) initial disagreement c_i(0) - c_0(0) in the formation's consensus coordinates."""
+    fm = sc.formation
+    c0, _ = fm.leader(tuple(leader0[:3]), tuple(leader0[3:5]))
+    out = np.empty((sc.n, 2))
+    for idx, r in enumerate(sc.robots):
+        c = fm.coords(tuple(poses0[idx]), r.offset)
+        d = [c[0] - c0[0], c[1] - c0[1]]
+        if fm.wraps[0]:
+            d[0] = (d[0] + math.pi) % (2 * math.pi) - math.pi
+        out[idx] = d
+    return out
+
+
+def theory(sc, poses0, leader0) -> dict:
+    """The bound of paper-notes section 2 per channel, for the base graph."""
+    m = m_matrix(sc.n, sc.base_edges, sc.base_pins)
+    xi0 = consensus_disagreement(sc, poses0, leader0)
+    out = {}
+    for ch, (alpha, beta) in (("u1", sc.law.u1), ("u2", sc.law.u2)):
+        col = 0 if ch == "u1" else 1
+        try:
+            b = bound_settling_time(sc.law.kind, alpha, beta, sc.law.gamma, m, xi0[:, col], sc.law.p, sc.law.q)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            b = None
+        out[ch] = b
+    finite = [v for v in out.values() if v is not None]
+    out["consensus"] = max(finite) if len(finite) == 2 else None
+    return out
+
+
+def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) runs of True in a 1-D bool array."""
+    runs = []
+    k = 0
+    n = mask.size
+    while k < n:
+        if mask[k]:
+            s = k
+            while k < n and mask[k]:
+                k += 1
+            runs.append((s, k))
+        else:
+            k += 1
+    return runs
+
+
+def _planned_unreachable(sc, trace: Trace) -> list[dict]:
+    """Intervals in which a robot has no path to the leader under the planned topology."""
+    changes = [e for e in trace.events if e.get("type") == "topology"]
+    out: list[dict] = []
+    if not changes:
+        return out
+    ticks = trace.ticks
+    n = sc.n
+    unreach = np.zeros((ticks, n), dtype=bool)
+    for idx, ev in enumerate(changes):
+        start = ev["k"]
+        end = changes[idx + 1]["k"] if idx + 1 < len(changes) else ticks
+        seg = sc.topology.segments[ev["segment"]].graph
+        wmap = {tuple(sorted((i, j))): w for i, j, w in seg.edges}
+        edges = [(i, j, wmap.get((i, j), 1.0)) for i, j in ev["edges_up"]]
+        pins = [seg.pins[r] if (r + 1) in ev["pins_up"] else 0.0 for r in range(n)]
+        for r in unreachable_from_leader(n, edges, pins):
+            unreach[start:end, r - 1] = True
+    for r in range(n):
+        for s, e in _intervals(unreach[:, r]):
+            out.append({"robot": r + 1, "from_tick": s, "to_tick": e, "from_s": s * sc.dt, "to_s": e * sc.dt})
+    return out
+
+
+def build_summary(sc, trace: Trace, *, engine: str) -> dict:
+    err = formation_errors(trace.poses, trace.leader, sc.offsets)
+    tol = sc.analysis.settle_tol
+    ts = settling_time(err, sc.dt, tol)
+    chat = chattering(trace.applied, sc.dt, sc.analysis.steady_fraction)
+    missed = np.argwhere(np.isnan(trace.commanded[:, :, 0]))
+    missed_list = [{"robot": int(i) + 1, "tick": int(k)} for k, i in missed]
+    edges = sc.edge_list
+    seg_of_tick = None
+    dropped: dict[str, int] = {}
+    changes = [e for e in trace.events if e.get("type") == "topology"]
+    if trace.ticks:
+        seg_of_tick = np.zeros(trace.ticks, dtype=int)
+        for idx, ev in enumerate(changes):
+            end = changes[idx + 1]["k"] if idx + 1 < len(changes) else trace.ticks
+            seg_of_tick[ev["k"]:end] = ev["segment"]
+        for e_idx, (i, j) in enumerate(edges):
+            in_seg = np.array([any({i, j} == {a, b} for a, b, _ in sc.topology.segments[s].graph.edges) for s in range(len(sc.topology.segments))])
+            present = in_seg[seg_of_tick]
+            dropped[f"{i}-{j}"] = int((present & ~trace.edge_up[:, e_idx]).sum())
+        for r in range(sc.n):
+            pinned = np.array([sc.topology.segments[s].graph.pins[r] > 0 for s in range(len(sc.topology.segments))])
+            present = pinned[seg_of_tick]
+            if present.any():
+                dropped[f"0-{r + 1}"] = int((present & ~trace.pin_up[:, r]).sum())
+    unreachable = _planned_unreachable(sc, trace)
+    per_robot = []
+    final_err = err[-1]
+    for r in range(sc.n):
+        rid = r + 1
+        conv = bool(final_err[r] < tol)
+        entry = {"robot": rid, "final_error": float(final_err[r]), "converged": conv}
+        open_iv = [u for u in unreachable if u["robot"] == rid and u["to_tick"] == trace.ticks]
+        if open_iv:
+            entry["note"] = f"unreachable from leader since t = {open_iv[0]['from_s']:g} s"
+        per_robot.append(entry)
+    valid = ~np.isnan(trace.commanded[:, :, 0])
+    clipped = (np.any(trace.commanded != trace.applied, axis=2) & valid).sum(axis=0) * sc.dt
+    faults = [e for e in trace.events if e.get("type") == "fault"]
+    rejected: dict[str, int] = {}
+    for e in trace.events:
+        if e.get("type") == "rejected":
+            for reason, count in e.get("counts", {}).items():
+                rejected[reason] = rejected.get(reason, 0) + int(count)
+    th = theory(sc, trace.poses[0], trace.leader[0])
+    summary = {
+        "scenario": sc.name,
+        "engine": engine,
+        "robots": sc.n,
+        "ticks": trace.ticks,
+        "dt": sc.dt,
+        "duration": sc.duration,
+        "law": sc.law.kind,
+        "discretisation": sc.law.discretisation,
+        "gamma": sc.law.gamma,
+        "formation": sc.formation.kind,
+        "feedforward": sc.feedforward,
+        "final_formation_error": float(final_err.max()),
+        "settle_tol": tol,
+        "settling_time": ts,
+        "settling_bound": th,
+        "tv_per_s": chat["tv_per_s"],
+        "tv_per_s_per_robot": chat["tv_per_s_per_robot"],
+        "hf_power_share": chat["hf_power_share"],
+        "steady_window_s": chat["steady_window_s"],
+        **peaks(trace.applied),
+        "no_slip_residual": no_slip_residual(trace.poses, sc.dt) if trace.ticks else 0.0,
+        "final_poses": [[float(c) for c in p] for p in trace.poses[-1]],
+        "per_robot": per_robot,
+        "missed_controls": {"count": len(missed_list), "ticks": missed_list},
+        "topology_changes": [{"tick": e["k"], "t": e["k"] * sc.dt, "segment": e["segment"], "edges": e["edges_up"], "pinned": e["pins_up"]} for e in changes],
+        "dropped_links": dropped,
+        "unreachable": unreachable,
+        "connectivity": connectivity_report(sc.topology, sc.n, sc.duration),
+        "clipped_s": [float(x) for x in clipped],
+        "min_robot_distance": min_pairwise_distance(trace.poses),
+        "min_obstacle_clearance": min_obstacle_clearance(trace.poses, sc.obstacles),
+        "faults": faults,
+        "rejected_messages": rejected,
+        "trajectory_sha256": trajectory_sha256(trace.poses),
+    }
+    return summary
+
+
+def strip_wall(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in WALL_FIELDS}
