@@ -41,8 +41,11 @@ class Item(NamedTuple):
 class Bus:
     """Wraps one session for one run; keys must lie under ``chatterfree/<run_id>/``.
 
-    ``express`` is the default for publishers (no batching; see the report of the
-    latency measurements).  ``close_session`` makes :meth:`close` close the session.
+    ``express`` is the default for new publishers (True disables batching; it made
+    no measurable difference to a 55-byte ping-pong on loopback, ~240-260 µs
+    either way, so zenoh's default False is kept).  ``direct_callbacks`` runs our
+    enqueue-only callbacks on zenoh's network thread (unstable ``indirect=False``;
+    about -20 µs, within noise).  ``close_session`` makes :meth:`close` close it.
     """
 
     def __init__(self, session: zenoh.Session, run_id: str, *, express: bool = False,
@@ -131,7 +134,9 @@ class Bus:
             put(Item(tag, str(sample.key_expr), sample.payload.to_bytes(), t))
 
         origin = zenoh.Locality.ANY if local else zenoh.Locality.REMOTE
-        self._keep(self._session.declare_subscriber(key_expr, self._handler(on_sample), allowed_origin=origin))
+        sub = self._session.declare_subscriber(key_expr, self._handler(on_sample),
+                                               allowed_origin=origin)
+        self._keep(sub)
 
     def get(self, timeout: float) -> Item | None:
         """Next queued item, or ``None`` once ``timeout`` seconds have passed."""
@@ -166,7 +171,8 @@ class Bus:
             t = mono()
             put(Item(tag, str(sample.key_expr), DELETE if sample.kind == delete else PUT, t))
 
-        sub = self._session.liveliness().declare_subscriber(key_expr, self._handler(on_change), history=history)
+        sub = self._session.liveliness().declare_subscriber(
+            key_expr, self._handler(on_change), history=history)
         self._keep(sub)
 
     def liveliness_alive(self, key_expr: str, timeout: float) -> set[str]:

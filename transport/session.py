@@ -74,7 +74,8 @@ def build_config(
         try:
             cfg = zenoh.Config.from_file(config_file)
         except Exception as exc:
-            raise TransportError(f"cannot load zenoh config {config_file}: {_one_line(exc)}") from None
+            raise TransportError(
+                f"cannot load zenoh config {config_file}: {_one_line(exc)}") from None
     else:
         cfg = zenoh.Config()
     default = zenoh.Config()
