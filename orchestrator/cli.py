@@ -97,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         if role == "record":
             p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
             p.add_argument("--no-figures", action="store_true")
+            p.add_argument("--no-mcap", action="store_true", help="collect the summary but write no MCAP log")
     p = sub.add_parser("follower", help="run one follower's controller process")
     _add_transport(p, run_required=True)
     p.add_argument("--id", type=_robot_id, required=True, help="robot id (1-based)")

@@ -55,6 +55,16 @@ def leader(run: str) -> str:
     return f"{prefix(run)}/leader"
 
 
+def feedforward(run: str) -> str:
+    """The leader's velocity u_0, broadcast to every follower."""
+    return f"{prefix(run)}/feedforward"
+
+
+def applied(run: str) -> str:
+    """What the world integrated over each tick."""
+    return f"{prefix(run)}/applied"
+
+
 def control(run: str, i: int) -> str:
     """Control input of robot ``i`` published by its follower."""
     return f"{prefix(run)}/control/{_robot(i)}"

@@ -29,13 +29,15 @@ import msgpack
 __all__ = [
     "VERSION", "KINDS", "REASONS", "LEVELS", "OPS", "WireError",
     "encode", "decode",
-    "clock_msg", "state_msg", "leader_msg", "control_msg", "share_msg",
+    "clock_msg", "state_msg", "leader_msg", "feedforward_msg", "control_msg", "share_msg",
+    "applied_msg",
     "event_msg", "inject_msg", "done_msg", "report_msg",
 ]
 
 VERSION = 1
 KINDS = frozenset(
-    {"clock", "state", "leader", "control", "share", "event", "inject", "done", "report"}
+    {"clock", "state", "leader", "feedforward", "control", "share", "applied", "event", "inject",
+     "done", "report"}
 )
 REASONS = frozenset({
     "too_large", "not_msgpack", "not_a_map", "bad_version", "wrong_kind",
@@ -174,7 +176,7 @@ def _plain(x: Any, depth: int) -> None:
 
 
 def _detail(x: Any, ctx: dict) -> dict:
-    """str -> scalar, str, or flat list of scalars."""
+    """str -> scalar, str, a list of scalars, or a list of such lists (e.g. edges [[i, j], ...])."""
     if type(x) is not dict:
         raise WireError("bad_type", "detail must be a map")
     for key, v in x.items():
@@ -182,9 +184,15 @@ def _detail(x: Any, ctx: dict) -> dict:
             raise WireError("bad_type", "detail keys must be str")
         if type(v) is list:
             for item in v:
-                if type(item) in (list, dict):
-                    raise WireError("bad_type", "detail lists must be flat")
-                _plain(item, 1)
+                if type(item) is dict:
+                    raise WireError("bad_type", "detail lists must not hold maps")
+                if type(item) is list:
+                    for sub in item:
+                        if type(sub) in (list, dict):
+                            raise WireError("bad_type", "detail lists nest at most two deep")
+                        _plain(sub, 2)
+                else:
+                    _plain(item, 1)
         elif type(v) is dict:
             raise WireError("bad_type", "detail values must not be maps")
         else:
@@ -208,14 +216,43 @@ def _counts(x: Any, ctx: dict) -> dict:
     return x
 
 
+def _segment(x: Any, ctx: dict) -> int:
+    if type(x) is not int:
+        raise WireError("bad_type", "segment must be an int")
+    if x < 0:
+        raise WireError("bad_type", "segment must be >= 0")
+    return x
+
+
+def _per_robot_u(optional: bool) -> _Check:
+    """A list with one [v, omega] per robot (None allowed where ``optional``)."""
+    vec2 = _vec(2)
+
+    def check(x: Any, ctx: dict) -> list:
+        if type(x) is not list:
+            raise WireError("bad_type", "expected a list per robot")
+        n = ctx.get("robots")
+        if n is not None and len(x) != n:
+            raise WireError("bad_length", f"expected {n} entries, got {len(x)}")
+        for u in x:
+            if u is None and optional:
+                continue
+            vec2(u, ctx)
+        return x
+
+    return check
+
+
 # --------------------------------------------------------------------------- schemas
 
 _SCHEMAS: dict[str, tuple[tuple[str, _Check], ...]] = {
-    "clock": (("k", _tick), ("t", _float), ("edges_up", _bools("edges")),
+    "clock": (("k", _tick), ("t", _float), ("segment", _segment), ("edges_up", _bools("edges")),
               ("pins_up", _bools("robots")), ("alive", _bools("robots"))),
     "state": (("k", _tick), ("id", _robot_id), ("pose", _vec(3))),
     "leader": (("k", _tick), ("pose", _vec(3)), ("vel", _vec(2)), ("u0", _vec(2))),
+    "feedforward": (("k", _tick), ("u0", _vec(2))),
     "control": (("k", _tick), ("id", _robot_id), ("u", _vec(2))),
+    "applied": (("k", _tick), ("u", _per_robot_u(False)), ("cmd", _per_robot_u(True))),
     "share": (("k", _tick), ("id", _robot_id), ("u0_hat", _vec(2))),
     "event": (("k", _tick), ("type", _str), ("level", _level), ("detail", _detail)),
     "inject": (("cmd_id", _str), ("op", _str)),  # target fields checked by _check_inject
@@ -334,11 +371,25 @@ def _i(x: Any, lo: int, name: str) -> int:
 
 
 def clock_msg(k: int, t: float, edges_up: Iterable[Any], pins_up: Iterable[Any],
-              alive: Iterable[Any]) -> dict:
-    """World clock for tick ``k`` with link/pin/liveness flags."""
+              alive: Iterable[Any], segment: int = 0) -> dict:
+    """World clock for tick ``k``: topology segment and link/pin/liveness flags in force."""
     return {"v": VERSION, "kind": "clock", "k": _i(k, 0, "k"), "t": _f(t),
+            "segment": _i(segment, 0, "segment"),
             "edges_up": [bool(b) for b in edges_up], "pins_up": [bool(b) for b in pins_up],
             "alive": [bool(b) for b in alive]}
+
+
+def feedforward_msg(k: int, u0: Iterable[Any]) -> dict:
+    """The leader's velocity u_0 in consensus coordinates, broadcast to every follower (eq. 29)."""
+    return {"v": VERSION, "kind": "feedforward", "k": _i(k, 0, "k"), "u0": _fs(u0, 2, "u0")}
+
+
+def applied_msg(k: int, applied: Iterable[Iterable[Any]], commanded: Iterable[Any]) -> dict:
+    """What the world integrated over tick ``k`` (after faults and limits), and what each
+    follower commanded (None where its control was missing)."""
+    return {"v": VERSION, "kind": "applied", "k": _i(k, 0, "k"),
+            "u": [_fs(u, 2, "u") for u in applied],
+            "cmd": [None if c is None else _fs(c, 2, "cmd") for c in commanded]}
 
 
 def state_msg(k: int, id: int, pose: Iterable[Any]) -> dict:
