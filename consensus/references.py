@@ -42,6 +42,8 @@ def apf_params(sc) -> ApfParams:
         influence=s.get("influence", 2.0),
         goal_tol=s.get("goal_tol", 0.05),
         heading_gain=s.get("heading_gain", 2.0),
+        k_tan=s.get("k_tan", 1.0),
+        slow_radius=s.get("slow_radius", 1.0),
     )
 
 

@@ -396,7 +396,8 @@ def _leader(r: _Reader) -> LeaderSpec:
         "figure8": {"a", "b", "omega", "center"},
         "waypoints": {"points", "speed", "turn_rate"},
         "straight": {"start", "heading", "speed"},
-        "apf": {"start", "heading", "goal", "v_max", "omega_max", "k_att", "k_rep", "influence", "goal_tol", "heading_gain"},
+        "apf": {"start", "heading", "goal", "v_max", "omega_max", "k_att", "k_rep", "influence", "goal_tol", "heading_gain",
+                "k_tan", "slow_radius"},
     }[kind]
     required = {
         "circle": {"radius", "omega"},
@@ -411,7 +412,9 @@ def _leader(r: _Reader) -> LeaderSpec:
     for key in required:
         if key not in params:
             raise ScenarioError(f"{r.src}: {r._key(key)}: missing (required for leader kind {kind!r})")
-    for key in ("radius", "speed", "a", "b", "turn_rate", "v_max", "omega_max", "influence", "goal_tol"):
+    if params.get("k_tan", 0.0) < 0:
+        raise r.fail("k_tan", "a number >= 0", params["k_tan"])
+    for key in ("radius", "speed", "a", "b", "turn_rate", "v_max", "omega_max", "influence", "goal_tol", "slow_radius"):
         if key in params and not params[key] > 0:
             raise r.fail(key, "a number > 0", params[key])
     if kind in ("circle", "figure8") and params["omega"] == 0:

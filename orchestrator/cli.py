@@ -89,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log")
     p.add_argument("--out", default=None, help="directory (default: next to the log)")
 
+    from .inject_cmd import add_inject_parser
+
+    add_inject_parser(sub)
+
     for role in ("world", "leader", "record"):
         p = sub.add_parser(role, help=f"run the {role} process of a co-simulation")
         _add_transport(p, run_required=True)
@@ -156,6 +160,10 @@ def _dispatch(args) -> int:
         from .logtools import cmd_plot
 
         return cmd_plot(args)
+    if cmd == "inject":
+        from .inject_cmd import cmd_inject
+
+        return cmd_inject(args)
     if cmd in ("world", "leader", "follower", "record"):
         from .roles import run_role
 

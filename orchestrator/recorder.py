@@ -75,6 +75,8 @@ def run_recorder(args, bus, stop) -> int:
     world_lost = False
     wait_reports_until = None
     offsets = np.asarray(sc.offsets)
+    own = None
+    summary: dict = {}
     try:
         while not stop:
             if wait_reports_until is not None and (expected_reports <= set(builder.reports) or time.monotonic() > wait_reports_until):
@@ -117,6 +119,10 @@ def run_recorder(args, bus, stop) -> int:
                     log.write_event(msg["k"], msg["k"] * sc.dt, msg["type"], msg["level"], text, msg["detail"])
             if msg["kind"] == "done" and wait_reports_until is None:
                 wait_reports_until = time.monotonic() + 3.0
+        own = wire.encode(wire.report_msg("record", 0, rejected, {}))
+        builder.add("report/record/0", wire.decode(own, "report"))
+        if log is not None:
+            log.write_wire("report/record/0", own, int(round(last_k * sc.dt * 1e9)), time.time_ns())
         trace = builder.finish()
         summary = build_summary(sc, trace, engine="cosim")
         done = builder.done
@@ -127,7 +133,6 @@ def run_recorder(args, bus, stop) -> int:
         if world:
             summary["wall_s"] = world["extra"].get("wall_s")
             summary["ticks_per_s"] = world["extra"].get("ticks_per_s")
-        summary["rejected_messages"] = _merge(summary["rejected_messages"], {"recorder": rejected})
         write_json(out / "summary.json", summary)
         if log is not None:
             log.close()
@@ -136,18 +141,11 @@ def run_recorder(args, bus, stop) -> int:
     finally:
         if log is not None:
             log.close()
-    bus.put(keys.report(run, "record", 0), wire.encode(wire.report_msg("record", 0, rejected, {})))
+    if own is not None:
+        bus.put(keys.report(run, "record", 0), own)
     if stop:
         return errors.INTERRUPTED
     return errors.OK if summary.get("completed") else errors.ABORTED
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for _who, counts in b.items():
-        for reason, c in counts.items():
-            out[reason] = out.get(reason, 0) + c
-    return out
 
 
 _KIND_OF_TOPIC = {"clock": "clock", "leader": "leader", "feedforward": "feedforward", "applied": "applied", "event": "event",

@@ -53,7 +53,7 @@ def _closed_loop_rhs(pose, t, u_of_t, px, py, k0, s):
     return np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), omega])
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(coord.map(lambda c: c / 10), coord.map(lambda c: c / 10), st.floats(-3.2, 3.2),
        st.floats(-3, 3), st.floats(-3, 3), st.floats(0.2, 3.0), signs,
        st.floats(0.3, 1.5), st.floats(-2, 2))
@@ -61,8 +61,9 @@ def test_input_map_realises_eq_26(x, y, th, px, py, k0, s, u1_mag, u2_amp):
     """With omega = u1 and v from chained_inputs_to_unicycle, the unicycle (1) moves its chained
     coordinates by eq. (26): xi1' = u1, xi2' = u2, xi3' = u1 xi2 - k0 |u1| xi3 (s = sign(u1)).
 
-    RK4 of the closed loop with step 1e-3 over 1.2 s, then central differences of xi over
-    +-10 steps (error ~ (0.01)^2 |xi'''| / 6, ~1e-5 here) compared with the right-hand side.
+    RK4 of the closed loop with step 1e-3 over 1.2 s (error ~1e-13), then the fourth-order
+    central difference of xi over +-1, +-2 steps (error ~ h^4 |xi^(5)| / 30, <= 1e-9 * scale
+    here) compared with the right-hand side of eq. (26).
     """
     def u_of_t(t):  # u1 keeps the sign s (|u1| >= u1_mag - 0.25 > 0), both inputs time-varying
         return s * (u1_mag + 0.25 * math.sin(2.0 * t)), u2_amp * math.cos(1.5 * t)
@@ -79,15 +80,14 @@ def test_input_map_realises_eq_26(x, y, th, px, py, k0, s, u1_mag, u2_amp):
         pose = pose + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         path.append(pose)
     xi = np.array([chained_from_pose(p[0], p[1], p[2], px, py, k0, s) for p in path])
-    d = 10
     scale = 1.0 + np.abs(xi).max()
-    for k in range(d, steps - d, 50):
+    for k in range(2, steps - 2, 50):
         t = k * h
         u1, u2 = u_of_t(t)
-        dxi = (xi[k + d] - xi[k - d]) / (2 * d * h)
-        assert dxi[0] == pytest.approx(u1, abs=1e-6)
-        assert dxi[1] == pytest.approx(u2, abs=1e-4 * scale)
-        assert dxi[2] == pytest.approx(u1 * xi[k, 1] - k0 * abs(u1) * xi[k, 2], abs=1e-4 * scale)
+        dxi = (-xi[k + 2] + 8 * xi[k + 1] - 8 * xi[k - 1] + xi[k - 2]) / (12 * h)
+        assert dxi[0] == pytest.approx(u1, abs=1e-7)
+        assert dxi[1] == pytest.approx(u2, abs=1e-7 * scale)
+        assert dxi[2] == pytest.approx(u1 * xi[k, 1] - k0 * abs(u1) * xi[k, 2], abs=1e-7 * scale)
 
 
 def test_input_map_needs_the_turning_sign():

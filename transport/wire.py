@@ -44,7 +44,7 @@ REASONS = frozenset({
     "missing_field", "bad_type", "non_finite", "bad_id", "bad_length",
 })
 LEVELS = frozenset({"info", "warn", "error"})
-OPS = frozenset({"drop", "isolate", "restore"})
+OPS = frozenset({"drop", "isolate", "drop_leader", "restore"})
 _HEX = frozenset("0123456789abcdef")
 _MAX_DEPTH = 8
 
@@ -265,13 +265,13 @@ def _check_inject(msg: dict, ctx: dict) -> None:
     """drop needs ``edge``; isolate needs ``robot``; restore takes one, or none (= all)."""
     op = msg["op"]
     if op not in OPS:
-        raise WireError("bad_type", "op must be drop|isolate|restore")
+        raise WireError("bad_type", "op must be drop|isolate|drop_leader|restore")
     has_edge, has_robot = "edge" in msg, "robot" in msg
     if has_edge and has_robot:
         raise WireError("bad_type", "give edge or robot, not both")
     if op == "drop" and not has_edge:
         raise WireError("missing_field", "edge")
-    if op == "isolate" and not has_robot:
+    if op in ("isolate", "drop_leader") and not has_robot:
         raise WireError("missing_field", "robot")
     if has_edge:
         edge = msg["edge"]

@@ -129,10 +129,7 @@ def run_world(args, bus, stop) -> int:
                 handle_alive(item, k)
                 waiting = {i for i in waiting if alive[i - 1]}
             elif item.tag == "inject":
-                try:
-                    pending_inject.append(wire.decode(item.payload, "inject", robots=n))
-                except wire.WireError as exc:
-                    rejected.count(exc.reason)
+                take_inject(item.payload, pending_inject, rejected, bus, run, k, n)
             else:
                 try:
                     msg = wire.decode(item.payload, "control", robots=n)
@@ -171,10 +168,7 @@ def run_world(args, bus, stop) -> int:
             if item.tag == "alive":
                 handle_alive(item, k)
             elif item.tag == "inject":
-                try:
-                    pending_inject.append(wire.decode(item.payload, "inject", robots=n))
-                except wire.WireError as exc:
-                    rejected.count(exc.reason)
+                take_inject(item.payload, pending_inject, rejected, bus, run, k, n)
             else:
                 backlog.append(item)
     wall = time.perf_counter() - t_start
@@ -193,6 +187,15 @@ def run_world(args, bus, stop) -> int:
         print(f"world: run aborted at tick {k}: {abort}", flush=True)
         return errors.ABORTED
     return errors.OK
+
+
+def take_inject(payload: bytes, pending: list, rejected, bus, run: str, k: int, n: int) -> None:
+    """Queue a valid injection for the next tick; refuse an invalid one with its reason."""
+    try:
+        pending.append(wire.decode(payload, "inject", robots=n))
+    except wire.WireError as exc:
+        rejected.count(exc.reason)
+        publish_event(bus, run, k, "inject_refused", "warn", {"reason": str(exc)})
 
 
 def publish_event(bus, run: str, k: int, type_: str, level: str, detail: dict) -> None:

@@ -1,0 +1,138 @@
+"""The co-simulation: one OS process per robot over real Zenoh, same numbers as in-process."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import socket
+import time
+
+import pytest
+
+from chatterfree.consensus.scenario import builtin_names
+from chatterfree.transport import keys
+from chatterfree.transport.bus import Bus
+from chatterfree.transport.session import open_session
+
+from cosim_util import cosim, inproc, run_cli, run_processes, start_run
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_cosim_hash_equals_inproc(name, tmp_path):
+    ref = inproc(name, tmp_path / "inproc")
+    code, s = cosim(name, tmp_path / "cosim", "--no-figures", "--no-record")
+    assert s["completed"], s.get("end_reason")
+    assert s["missed_controls"]["count"] == 0
+    assert s["trajectory_sha256"] == ref["trajectory_sha256"]
+    assert s["log_matches_world"]
+    assert code in (0, 3)
+    assert code == 0
+
+
+def _burn(stop_at: float) -> None:
+    x = 0
+    while time.time() < stop_at:
+        x += 1
+
+
+def test_five_runs_identical_under_cpu_load(tmp_path):
+    ref = inproc("paper", tmp_path / "ref")["trajectory_sha256"]
+    hog = multiprocessing.get_context("spawn").Process(target=_burn, args=(time.time() + 600,))
+    hog.start()
+    try:
+        hashes = []
+        for r in range(5):
+            code, s = cosim("paper", tmp_path / f"r{r}", "--no-figures", "--no-record")
+            assert code == 0 and s["completed"]
+            hashes.append(s["trajectory_sha256"])
+    finally:
+        hog.terminate()
+        hog.join(10)
+    assert hashes == [ref] * 5
+
+
+def test_one_os_process_per_robot_and_no_leftovers(tmp_path):
+    proc, run_id, endpoint = start_run("paper", tmp_path / "out", "--no-figures")
+    seen: dict[str, set[int]] = {}
+    controls: dict[int, int] = {}
+    try:
+        # find the processes of this run from the process table, from outside
+        deadline = time.monotonic() + 30
+        followers = []
+        while time.monotonic() < deadline:
+            followers = [p for p in run_processes(run_id) if "follower" in p.cmdline()]
+            if len(followers) == 4:
+                break
+            time.sleep(0.1)
+        assert len(followers) == 4
+        pids = {p.pid for p in followers}
+        assert len(pids) == 4 and proc.pid not in pids
+        ids = sorted(int(p.cmdline()[p.cmdline().index("--id") + 1]) for p in followers)
+        assert ids == [1, 2, 3, 4]
+        for p in followers:
+            assert p.ppid() == proc.pid  # children of this run's orchestrator
+        # and their controls cross Zenoh: an outside session sees them on control/<i>
+        bus = Bus(open_session(mode="client", connect=[endpoint]), run_id)
+        try:
+            bus.subscribe(f"{keys.prefix(run_id)}/control/*", "c")
+            end = time.monotonic() + 10
+            while time.monotonic() < end and not (len(controls) == 4 and min(controls.values()) > 20):
+                item = bus.get(0.2)
+                if item is not None:
+                    i = int(item.key.rsplit("/", 1)[1])
+                    controls[i] = controls.get(i, 0) + 1
+        finally:
+            bus.close()
+        assert sorted(controls) == [1, 2, 3, 4] and min(controls.values()) > 20
+        proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 0
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert sorted((p["role"], p["id"]) for p in s["processes"]) == sorted(
+        [("record", 0), ("world", 0), ("leader", 0)] + [("follower", i) for i in range(1, 5)]
+    )
+    assert all(p["exit_code"] == 0 for p in s["processes"])
+    assert {p["pid"] for p in s["processes"] if p["role"] == "follower"} == pids
+    assert run_processes(run_id) == []
+    host, port = endpoint.split("/")[1].rsplit(":", 1)
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, int(port)))  # the port is free again
+
+
+def test_summarize_equals_live_summary(tmp_path):
+    for name in ("paper", "paper-switching"):
+        if name not in builtin_names():
+            pytest.skip(f"{name} not built in")
+        out = tmp_path / name
+        code, live = cosim(name, out)
+        assert code == 0
+        r = run_cli(["summarize", str(out / "run.mcap")])
+        assert r.returncode == 0, r.stderr
+        again = json.loads(r.stdout)
+        wall = {"wall_s", "ticks_per_s", "processes", "run_id", "endpoint", "orchestrator_wall_s"}
+        assert {k: v for k, v in live.items() if k not in wall} == {k: v for k, v in again.items() if k not in wall}
+        for png in ("formation.png", "inputs.png", "error.png"):
+            assert (out / png).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--engine", "warp"],
+        ["run", "--deadline", "0"],
+        ["run", "--deadline", "-1"],
+        ["run", "--out", "/proc/chatterfree-cannot-write"],
+        ["run", "no-such-scenario"],
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(argv):
+    r = run_cli(argv, timeout=60)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
