@@ -93,10 +93,17 @@ def run_follower(args, bus, stop) -> int:
             count(exc.reason)
             return
         tag = item.tag
-        if tag == "done":
-            done = msg
-            return
         mk = msg["k"]
+        if tag == "done":
+            # the world's done carries its final tick, never below this follower's k - 1
+            # nor beyond the scenario: anything else is a replay or a forgery
+            if mk < k - 1:
+                count("stale_tick")
+            elif mk > sc.ticks:
+                count("future_tick")
+            else:
+                done = msg
+            return
         if mk < k:
             count("stale_tick")
             return

@@ -50,11 +50,17 @@ def run_leader(args, bus, stop) -> int:
         except wire.WireError as exc:
             rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
             continue
+        k = msg["k"]
         if item.tag == "done":
+            # a done of an old tick (replay) or beyond the scenario must not end the run
+            if k < sent - 2 or k > sc.ticks:
+                rejected["out_of_range_tick"] = rejected.get("out_of_range_tick", 0) + 1
+                continue
             done = True
             break
-        k = msg["k"]
-        if k > sc.ticks or k < sent - 1:
+        # clocks arrive in order, and clock(k) comes after this leader answered clock(k-1)
+        # (sent = k): a clock beyond sent + 1 is forged and would make it skip references
+        if k > sc.ticks or k < sent - 1 or k > sent + 1:
             rejected["out_of_range_tick"] = rejected.get("out_of_range_tick", 0) + 1
             continue
         for kk in range(max(sent + 1, k), min(k + 1, sc.ticks) + 1):

@@ -36,6 +36,7 @@ from .topology import TopologyTimeline
 from .trace import Trace
 
 TWO_PI = 2.0 * np.pi
+CLOSED_FORM = True  # gamma = 0.5: solve the quadratic instead of Newton (same root to an ulp)
 
 
 class VectorizedUnsupported(ValueError):
@@ -86,7 +87,7 @@ def _phi(e: np.ndarray, kind: str, alpha: float, beta: float, gamma: float) -> n
 
 def _solve_power(r_e: np.ndarray, a1: np.ndarray, cb: np.ndarray, gamma: float) -> np.ndarray:
     """Root r >= 0 of a1 r + cb r^gamma = r_e (elementwise; r_e > 0, cb > 0)."""
-    if gamma == 0.5:
+    if gamma == 0.5 and CLOSED_FORM:
         # a1 s^2 + cb s - r_e = 0 with s = sqrt(r), the cancellation-free root
         s = 2.0 * r_e / (cb + np.sqrt(cb * cb + 4.0 * a1 * r_e))
         return s * s

@@ -210,3 +210,39 @@ def dispatch_deploy(args) -> int | None:
             sys.stdout.write(text)
         return 0
     return None
+
+
+def _subcommands(parser) -> set[str]:
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return set(action.choices)
+    return set()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m chatterfree.orchestrator.compose ARGS``: ``chatterfree ARGS`` with serve/compose
+    available even where cli.py does not wire them in yet (a no-op once it does)."""
+    from . import cli
+
+    if "serve" not in _subcommands(cli.build_parser()):
+        build, dispatch = cli.build_parser, cli._dispatch
+
+        def build_parser():
+            ap = build()
+            for action in ap._actions:
+                if action.__class__.__name__ == "_SubParsersAction":
+                    add_deploy_parsers(action)
+            return ap
+
+        def _dispatch(args):
+            code = dispatch_deploy(args)
+            return dispatch(args) if code is None else code
+
+        cli.build_parser, cli._dispatch = build_parser, _dispatch
+    return cli.main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -56,6 +56,9 @@ def open_log(path: Path, sc):
     )
 
 
+REPLAY_WINDOW = 100  # ticks
+
+
 def run_recorder(args, bus, stop) -> int:
     run = args.run
     sc, record = fetch_run_config(bus, run, args.startup_timeout)
@@ -104,6 +107,16 @@ def run_recorder(args, bus, stop) -> int:
                 continue
             k = msg.get("k")
             if isinstance(k, int):
+                # replays and far-future ticks: the world's messages of tick k reach us before
+                # clock(k+1) on the one router link, so nothing legitimate is REPLAY_WINDOW
+                # ticks behind the clock; a done is never behind it at all
+                behind = builder.latest_clock - (1 if msg["kind"] == "done" else REPLAY_WINDOW)
+                if k < behind:
+                    rejected["stale_tick"] = rejected.get("stale_tick", 0) + 1
+                    continue
+                if k > sc.ticks:
+                    rejected["future_tick"] = rejected.get("future_tick", 0) + 1
+                    continue
                 last_k = max(last_k, min(k, sc.ticks))
             log_ns = int(round((k if isinstance(k, int) else last_k) * sc.dt * 1e9))
             if not builder.add(topic, msg):

@@ -1,0 +1,26 @@
+# Two commands on a fresh machine with python3 (>= 3.11) and pip:
+#   make demo   installs into .venv and runs the 4-robot co-simulation of the paper
+#   make test   installs into .venv (with test extras) and runs the test suite
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+OUT ?= runs/paper
+
+.PHONY: demo test install clean
+
+$(BIN)/chatterfree: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+install: $(BIN)/chatterfree
+
+demo: install
+	$(BIN)/chatterfree run paper --out $(OUT)
+
+test: install
+	$(BIN)/python -m pytest -q -p no:cacheprovider
+
+clean:
+	rm -rf $(VENV) runs build *.egg-info
