@@ -118,15 +118,17 @@ class Law:
         if scheme == "implicit":
             c = h * kappa
             z = self.solve_implicit(e, c, 0.0)
-            if self.kind == "sign" and z == 0.0 and c > 0.0:
-                return self.linear_gain * e + e / c  # the selection of beta*sign(0) in [-beta, beta]
+            if z == 0.0 and c > 0.0:
+                # sign: the selection of beta*sign(0) in [-beta, beta]; otherwise the root
+                # underflowed and psi(z) = (e - z)/c is the value that stays exact
+                return self.linear_gain * e + e / c
             return self.linear_gain * e + (math.copysign(self.psi_mag(abs(z)), z) if z != 0.0 else 0.0)
         if scheme == "implicit-network":
             c = h * gershgorin
             lin = self.linear_gain
             z = self.solve_implicit(e, c, lin)
-            if self.kind == "sign" and z == 0.0 and c > 0.0:
-                return e / c
+            if z == 0.0 and c > 0.0:
+                return e / c  # as above: sign's selection, or an underflowed root
             return self.phi(z)
         raise LawError(f"unknown discretisation {scheme!r}; expected one of {', '.join(DISCRETISATIONS)}")
 
@@ -152,7 +154,9 @@ def _solve_power(r_e: float, a1: float, cb: float, gamma: float) -> float:
 def _solve_bisect(f, hi: float) -> float:
     """Root of an increasing f on [0, hi] with f(0) < 0 <= f(hi), to full precision."""
     lo = 0.0
-    for _ in range(200):
+    # Up to ~1100 halvings reach the smallest float below hi, and ~55 more resolve it to
+    # adjacent floats; the loop stops as soon as the bracket cannot shrink any further.
+    for _ in range(2200):
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:
             break

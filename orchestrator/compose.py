@@ -221,26 +221,31 @@ def _subcommands(parser) -> set[str]:
     return set()
 
 
+def full_parser():
+    """``cli.build_parser()`` with ``serve`` and ``compose`` (added here if cli.py does not yet)."""
+    from . import cli
+
+    ap = cli.build_parser()
+    if "serve" not in _subcommands(ap):
+        for action in ap._actions:
+            if action.__class__.__name__ == "_SubParsersAction":
+                add_deploy_parsers(action)
+    return ap
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m chatterfree.orchestrator.compose ARGS``: ``chatterfree ARGS`` with serve/compose
     available even where cli.py does not wire them in yet (a no-op once it does)."""
     from . import cli
 
     if "serve" not in _subcommands(cli.build_parser()):
-        build, dispatch = cli.build_parser, cli._dispatch
-
-        def build_parser():
-            ap = build()
-            for action in ap._actions:
-                if action.__class__.__name__ == "_SubParsersAction":
-                    add_deploy_parsers(action)
-            return ap
+        dispatch = cli._dispatch
 
         def _dispatch(args):
             code = dispatch_deploy(args)
             return dispatch(args) if code is None else code
 
-        cli.build_parser, cli._dispatch = build_parser, _dispatch
+        cli.build_parser, cli._dispatch = full_parser, _dispatch
     return cli.main(argv)
 
 

@@ -38,7 +38,7 @@ class Intruder:
         self._cond = threading.Condition(self._lock)
         self.tick = -1  # newest clock k seen
         self.clock_times: list[tuple[int, float]] = []  # (k, monotonic arrival)
-        self.captured: dict[str, list[bytes]] = {}
+        self.captured: dict[str, list[tuple[float, bytes]]] = {}  # topic -> [(monotonic arrival, payload)]
         self.done: bytes | None = None
         self.sent = 0
         self._subs = []
@@ -69,9 +69,10 @@ class Intruder:
             self._cond.notify_all()
 
     def _on_capture(self, sample: zenoh.Sample) -> None:
+        t = time.monotonic()
         topic = str(sample.key_expr)[len(self.head):]
         with self._lock:
-            self.captured.setdefault(topic, []).append(sample.payload.to_bytes())
+            self.captured.setdefault(topic, []).append((t, sample.payload.to_bytes()))
 
     # ------------------------------------------------------------------ waiting
     def wait_tick(self, k: int, timeout: float) -> int:

@@ -102,8 +102,8 @@ def test_accepts_valid_laws():
 
 @settings(max_examples=300, deadline=None)
 @given(laws(), errors, st.floats(1e-6, 10.0), st.sampled_from([0.0, 1.0]))
-# Core bug (laws._solve_bisect): 200 halvings of [0, |e|] cannot reach a root near 1e-54 and
-# then resolve it to 53 bits, so the fixed_time solve misses by ~1e-11 relative.
+# Regression (laws._solve_bisect once stopped after 200 halvings and missed roots near 1e-54):
+# the fixed_time solve must hold its equation to 1e-12 relative there too.
 @example(make_law("fixed_time", 1.0, 1.0, p=2.0, q=0.05078125), 0.00390625, 2.0, 0.0)
 def test_implicit_solve_satisfies_its_equation(law, e, c, use_lin):
     """z + c*(lin*z + psi(z)) = e to 1e-12 relative (for sign: the inclusion when z = 0)."""
