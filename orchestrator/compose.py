@@ -221,11 +221,11 @@ def _subcommands(parser) -> set[str]:
     return set()
 
 
-def full_parser():
+def full_parser(build=None):
     """``cli.build_parser()`` with ``serve`` and ``compose`` (added here if cli.py does not yet)."""
     from . import cli
 
-    ap = cli.build_parser()
+    ap = (build or cli.build_parser)()
     if "serve" not in _subcommands(ap):
         for action in ap._actions:
             if action.__class__.__name__ == "_SubParsersAction":
@@ -239,13 +239,13 @@ def main(argv: list[str] | None = None) -> int:
     from . import cli
 
     if "serve" not in _subcommands(cli.build_parser()):
-        dispatch = cli._dispatch
+        build, dispatch = cli.build_parser, cli._dispatch
 
         def _dispatch(args):
             code = dispatch_deploy(args)
             return dispatch(args) if code is None else code
 
-        cli.build_parser, cli._dispatch = full_parser, _dispatch
+        cli.build_parser, cli._dispatch = (lambda: full_parser(build)), _dispatch
     return cli.main(argv)
 
 

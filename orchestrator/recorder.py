@@ -81,14 +81,21 @@ def run_recorder(args, bus, stop) -> int:
     own = None
     summary: dict = {}
     try:
-        while not stop:
+        last_item = time.monotonic()
+        while True:
+            if stop and wait_reports_until is None:
+                # SIGINT/SIGTERM: the world is stopping too; keep listening a moment for its
+                # done and the reports (the orchestrator grants GRACE_S before SIGKILL)
+                wait_reports_until = time.monotonic() + 1.0
             if wait_reports_until is not None and (expected_reports <= set(builder.reports) or time.monotonic() > wait_reports_until):
                 break
-            item = bus.get(0.5 if wait_reports_until is not None else idle)
+            # short polls: a signal does not interrupt a blocking queue get
+            item = bus.get(0.5)
             if item is None:
-                if wait_reports_until is None:
+                if wait_reports_until is None and time.monotonic() - last_item > idle:
                     break  # nothing for `idle` seconds: the run is gone
                 continue
+            last_item = time.monotonic()
             if item.tag == "world":
                 if item.payload == DELETE and wait_reports_until is None:
                     world_lost = True
@@ -140,7 +147,7 @@ def run_recorder(args, bus, stop) -> int:
         summary = build_summary(sc, trace, engine="cosim")
         done = builder.done
         summary["completed"] = bool(done and done["reason"] == "completed")
-        summary["end_reason"] = done["reason"] if done else ("world_lost" if world_lost else "no_done_message")
+        summary["end_reason"] = done["reason"] if done else ("interrupted" if stop else "world_lost" if world_lost else "no_done_message")
         summary["log_matches_world"] = bool(done and done["sha256"] == summary["trajectory_sha256"] and done["k"] == trace.ticks)
         world = builder.reports.get("world/0")
         if world:

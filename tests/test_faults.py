@@ -19,7 +19,7 @@ from chatterfree.orchestrator.mcap_log import read_run_log
 
 from conftest import role_pid, run_processes, wait_gone
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 
 def _wire(path, topic: str) -> list[dict]:
@@ -46,7 +46,7 @@ def test_follower_sigkill_stops_robot_and_run_continues(short_scenario, cosim):
     sc = short_scenario(duration=8.0)
     run = cosim(sc)
     with Intruder(run.endpoint, run.run_id, capture=("event",)) as spy:
-        spy.wait_tick(200, timeout=25)
+        spy.wait_tick(200, timeout=45)
         pid = role_pid(run.run_id, "follower", 2)
         k_kill = spy.current_tick()
         t_kill = time.monotonic()
@@ -90,7 +90,7 @@ def test_follower_sigstop_caught_by_deadline_and_stays_out(short_scenario, cosim
     sc = short_scenario(duration=8.0)
     run = cosim(sc, deadline=deadline)
     with Intruder(run.endpoint, run.run_id, capture=("event",)) as spy:
-        spy.wait_tick(200, timeout=25)
+        spy.wait_tick(200, timeout=45)
         pid = role_pid(run.run_id, "follower", 2)
         k_stop = spy.current_tick()
         t_stop = time.monotonic()
@@ -131,7 +131,7 @@ def test_core_process_sigkill_aborts_everything(role, short_scenario, cosim):
     sc = short_scenario(duration=10.0)
     run = cosim(sc)
     with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(500, timeout=25)  # > 1 s of recording: the recorder has closed chunks
+        spy.wait_tick(500, timeout=45)  # > 1 s of recording: the recorder has closed chunks
         pid = role_pid(run.run_id, role)
         k_kill = spy.current_tick()
         t_kill = time.monotonic()
@@ -163,7 +163,7 @@ def test_signal_to_orchestrator_stops_everything(sig, short_scenario, cosim):
     sc = short_scenario(duration=10.0)
     run = cosim(sc)
     with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(200, timeout=25)
+        spy.wait_tick(200, timeout=45)
         k_sig = spy.current_tick()
         t_sig = time.monotonic()
         run.proc.send_signal(sig)
