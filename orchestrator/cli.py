@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", type=_robot_id, required=True, help="robot id (1-based)")
     p.add_argument("--deadline", type=_positive_float("--deadline"), default=2.0)
     p.add_argument("--startup-timeout", type=_positive_float("--startup-timeout"), default=30.0)
+    from .compose import add_deploy_parsers
+
+    add_deploy_parsers(sub)  # serve, compose
     return ap
 
 
@@ -174,6 +177,11 @@ def _dispatch(args) -> int:
         from .roles import run_role
 
         return run_role(args)
+    from .compose import dispatch_deploy
+
+    code = dispatch_deploy(args)
+    if code is not None:
+        return code
     raise UsageError(f"unknown command {cmd!r}")
 
 

@@ -1,0 +1,156 @@
+"""mTLS through ``--zenoh-config``: a swarm over ``tls/127.0.0.1:PORT`` gives the inproc hash, and a
+client without a certificate signed by the run's CA is refused by the router.
+
+Certificates are made with ``openssl`` into a temporary directory: a test CA, a server certificate
+(SAN 127.0.0.1, localhost, orchestrator), a client certificate, and a rogue CA with its own client
+certificate.  The zenoh 1.10 keys are ``transport/link/tls/{root_ca_certificate, listen_private_key,
+listen_certificate, enable_mtls, connect_private_key, connect_certificate}``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from chatterfree.orchestrator.compose import service_commands
+from chatterfree.transport import Bus, TransportError, keys, open_session
+from chatterfree.transport.session import free_tcp_endpoint
+
+CF = [sys.executable, "-m", "chatterfree.orchestrator.compose"]  # `chatterfree`, with serve wired in
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
+
+
+def _ca(d: Path, name: str) -> None:
+    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+             "-keyout", f"{name}.key", "-out", f"{name}.pem", "-days", "2", "-subj", f"/CN={name}",
+             "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=d)
+
+
+def _leaf(d: Path, name: str, ca: str, san: str) -> None:
+    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+             "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}", cwd=d)
+    (d / f"{name}.ext").write_text("basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\n"
+                                   f"extendedKeyUsage=serverAuth,clientAuth\nsubjectAltName={san}\n")
+    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+             "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext", cwd=d)
+
+
+def _config(path: Path, tls: dict) -> str:
+    path.write_text(json.dumps({"transport": {"link": {"tls": tls}}}, indent=2))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("pki")
+    _ca(d, "ca")
+    _ca(d, "rogue-ca")
+    _leaf(d, "server", "ca", "IP:127.0.0.1,DNS:localhost,DNS:orchestrator")
+    _leaf(d, "client", "ca", "DNS:client")
+    _leaf(d, "rogue", "rogue-ca", "DNS:client")
+    ca = str(d / "ca.pem")
+    server = {"listen_private_key": str(d / "server.key"), "listen_certificate": str(d / "server.pem"), "enable_mtls": True}
+    return {
+        # one file for every process: the router uses the listen_* pair, clients the connect_* pair
+        "good": _config(d / "mtls.json5", {"root_ca_certificate": ca, **server, "connect_private_key": str(d / "client.key"),
+                                           "connect_certificate": str(d / "client.pem")}),
+        "rogue": _config(d / "rogue.json5", {"root_ca_certificate": ca, "connect_private_key": str(d / "rogue.key"),
+                                             "connect_certificate": str(d / "rogue.pem")}),
+        "no_cert": _config(d / "nocert.json5", {"root_ca_certificate": ca}),
+        "no_mtls": _config(d / "server-only.json5", {"root_ca_certificate": ca, **server, "enable_mtls": False}),
+    }
+
+
+def tls_endpoint() -> str:
+    return "tls/" + free_tcp_endpoint().split("/", 1)[1]
+
+
+def short_scenario(tmp_path: Path, duration: float = 5.0) -> Path:
+    text = subprocess.run(CF + ["show", "paper"], check=True, capture_output=True, text=True, timeout=60).stdout
+    lines = [f"duration = {duration}" if line.startswith("duration =") else line for line in text.splitlines()]
+    path = tmp_path / "paper-short.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(180)
+def test_swarm_over_mtls_matches_inproc(tmp_path, pki):
+    sc = short_scenario(tmp_path)
+    subprocess.run(CF + ["run", str(sc), "--engine", "inproc", "--no-figures", "--out", str(tmp_path / "inproc")],
+                   check=True, capture_output=True, timeout=120)
+    expected = json.loads((tmp_path / "inproc" / "summary.json").read_text())["trajectory_sha256"]
+    ep = tls_endpoint()
+    cmds = service_commands(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"),
+                            startup_timeout=30, zenoh_config=pki["good"])
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for name, argv in cmds:
+            with open(tmp_path / f"{name}.log", "wb") as log:
+                procs[name] = subprocess.Popen(CF + argv + (["--no-figures"] if name == "recorder" else []),
+                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        end = time.monotonic() + 120
+        for p in procs.values():
+            p.wait(timeout=max(1.0, end - time.monotonic()))
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+    codes = {n: p.returncode for n, p in procs.items()}
+    logs = {n: (tmp_path / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+    assert all(c == 0 for c in codes.values()), (codes, logs)
+    assert f"as router on {ep}" in logs["orchestrator"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["completed"] and summary["log_matches_world"]
+    assert summary["trajectory_sha256"] == expected
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_router_refuses_clients_without_the_ca_signed_certificate(pki):
+    ep = tls_endpoint()
+    run = "tls-t2"
+    router = Bus(open_session(mode="router", listen=[ep], config_file=pki["good"]), run)
+    try:
+        router.serve(keys.scenario(run), lambda: b"secret")
+        # control: the right certificate connects and gets the reply, so refusals below are the CA's doing
+        with Bus(open_session(mode="client", connect=[ep], config_file=pki["good"], open_timeout=5), run) as ok:
+            assert ok.query(keys.scenario(run), 5.0) == b"secret"
+        for label in ("rogue", "no_cert"):
+            t0 = time.monotonic()
+            with pytest.raises(TransportError, match="Unable to connect to any of"):
+                open_session(mode="client", connect=[ep], config_file=pki[label], open_timeout=2)
+            assert time.monotonic() - t0 < 6, label
+        with pytest.raises(TransportError):  # no TLS config at all: the server's CA is not trusted either
+            open_session(mode="client", connect=[ep], open_timeout=2)
+        with pytest.raises(TransportError):  # plain TCP to the TLS port
+            open_session(mode="client", connect=["tcp/" + ep.split("/", 1)[1]], open_timeout=2)
+    finally:
+        router.close()
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(60)
+def test_without_mtls_the_same_certless_client_would_get_in(pki):
+    """Control for the test above: the refusal comes from enable_mtls, not from a broken setup."""
+    ep = tls_endpoint()
+    run = "tls-t3"
+    router = Bus(open_session(mode="router", listen=[ep], config_file=pki["no_mtls"]), run)
+    try:
+        router.serve(keys.scenario(run), lambda: b"open")
+        with Bus(open_session(mode="client", connect=[ep], config_file=pki["no_cert"], open_timeout=5), run) as c:
+            assert c.query(keys.scenario(run), 5.0) == b"open"
+    finally:
+        router.close()
