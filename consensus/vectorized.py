@@ -202,6 +202,19 @@ def run_vectorized(sc, progress: Callable[[int], None] | None = None) -> Trace:
     alive = np.ones(n, dtype=bool)
     previous = np.zeros((n, 2))
     limits_active = sc.limits.active
+    la, lb = laws
+    if la.kind != lb.kind or la.gamma != lb.gamma:
+        raise VectorizedUnsupported("the two channels use different law kinds or exponents")
+    kind, gamma = la.kind, la.gamma
+    # both channels at once: (N, 2) arrays, per-channel gains broadcast along axis 1
+    alpha = np.array([la.linear_gain, lb.linear_gain])
+    beta = np.array([la.beta, lb.beta])
+    kappa2, gersh2 = kappa[:, None], gersh[:, None]
+    w_cols = [nb_w[:, col:col + 1] for col in range(ncols)]
+    j_cols = [nb_idx[:, col] for col in range(ncols)]
+    pin2 = pin[:, None]
+    any_pinned = bool(pinned.any())
+    coords = np.empty((n, 2))
     for k in range(ticks):
         p = poses[k]
         x, y, th = p[:, 0], p[:, 1], p[:, 2]
@@ -210,26 +223,25 @@ def run_vectorized(sc, progress: Callable[[int], None] | None = None) -> Trace:
             bx, by = x - px, y - py
             xi3 = bx * st - by * ct
             xi2 = bx * ct + by * st + (k0 * s_turn) * xi3
-            c1, c2 = th, xi2
+            coords[:, 0] = th
+            coords[:, 1] = xi2
         else:
-            c1, c2 = x + look * ct - px, y + look * st - py
-        e1 = np.zeros(n)
-        e2 = np.zeros(n)
-        for col in range(ncols):  # neighbours in id order, as the reference sums them
-            j = nb_idx[:, col]
-            w = nb_w[:, col]
-            d1 = c1 - c1[j]
-            e1 += w * (_wrap(d1) if chained else d1)
-            e2 += w * (c2 - c2[j])
-        if pinned.any():
-            d1 = c1 - c0[k, 0]
-            e1 += pin * (_wrap(d1) if chained else d1)
-            e2 += pin * (c2 - c0[k, 1])
-        la, lb = laws
-        w1 = evaluate(e1, dt, kappa, gersh, scheme, la.kind, la.linear_gain, la.beta, la.gamma)
-        w2 = evaluate(e2, dt, kappa, gersh, scheme, lb.kind, lb.linear_gain, lb.beta, lb.gamma)
-        ua = u0[k, 0] - w1
-        ub = u0[k, 1] - w2
+            coords[:, 0] = x + look * ct - px
+            coords[:, 1] = y + look * st - py
+        e = np.zeros((n, 2))
+        for j, w in zip(j_cols, w_cols):  # neighbours in id order, as the reference sums them
+            d = coords - coords[j]
+            if chained:
+                d[:, 0] = _wrap(d[:, 0])
+            e += w * d
+        if any_pinned:
+            d = coords - c0[k]
+            if chained:
+                d[:, 0] = _wrap(d[:, 0])
+            e += pin2 * d
+        wfb = evaluate(e, dt, kappa2, gersh2, scheme, kind, alpha, beta, gamma)
+        ua = u0[k, 0] - wfb[:, 0]
+        ub = u0[k, 1] - wfb[:, 1]
         cmd = commanded[k]
         if chained:
             cmd[:, 0] = ub + (1.0 + k0 * k0) * ua * xi3 - k0 * np.abs(ua) * xi2

@@ -450,7 +450,7 @@ def measure_inproc(ns, quick: bool) -> list[dict]:
     from chatterfree.consensus.vectorized import run_vectorized
 
     # ticks per engine and N, so each timing takes a fraction of a second to a few seconds
-    ref_ticks = {4: 300, 64: 40, 1024: 4} if quick else {4: 2000, 64: 200, 1024: 20}
+    ref_ticks = {4: 300, 64: 40, 1024: 6} if quick else {4: 2000, 64: 200, 1024: 30}
     vec_ticks = {4: 500, 64: 500, 1024: 200} if quick else {4: 3000, 64: 3000, 1024: 1000}
     rows = []
     for n in ns:
@@ -460,10 +460,13 @@ def measure_inproc(ns, quick: bool) -> list[dict]:
             stamps: list[float] = []
             fn(sc, progress=lambda k: stamps.append(time.perf_counter()))
             # per-tick rate between the end of the first and of the last tick (no set-up cost)
+            # ticks/s from the median tick time: robust to being preempted on a shared machine;
+            # mean_ticks_per_s includes every stall
             wall = stamps[-1] - stamps[0]
-            tps = (ticks - 1) / wall
+            steps = [b - a for a, b in zip(stamps, stamps[1:])]
+            tps = 1.0 / statistics.median(steps)
             rows.append({"n": n, "engine": engine, "ticks": ticks, "wall_s": wall, "ticks_per_s": tps,
-                         "agent_ticks_per_s": tps * n})
+                         "mean_ticks_per_s": (ticks - 1) / wall, "agent_ticks_per_s": tps * n})
             log(f"inproc {engine} N={n}: {tps:.0f} ticks/s, {tps * n:.3g} agent-ticks/s")
     return rows
 
@@ -531,9 +534,9 @@ def markdown(res: dict) -> str:
             f"{r['missed_controls']} | {_fmt(r['cpu_us_per_agent_tick'])} | {_fmt(r['cpu_us_per_tick_world'])} | "
             f"{_fmt(r['cpu_us_per_tick_record'])} | {cost} |")
     lines += ["", "In-process engines (same ring scenarios):", "",
-              "| N | engine | ticks | ticks/s | agent-ticks/s |", "|---|---|---|---|---|"]
+              "| N | engine | ticks | ticks/s (median tick) | ticks/s (mean) | agent-ticks/s |", "|---|---|---|---|---|---|"]
     for r in res["inproc"]:
-        lines.append(f"| {r['n']} | {r['engine']} | {r['ticks']} | {r['ticks_per_s']:.0f} | {r['agent_ticks_per_s']:.3g} |")
+        lines.append(f"| {r['n']} | {r['engine']} | {r['ticks']} | {r['ticks_per_s']:.0f} | {r['mean_ticks_per_s']:.0f} | {r['agent_ticks_per_s']:.3g} |")
     return "\n".join(lines) + "\n"
 
 

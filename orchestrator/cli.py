@@ -89,11 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log")
     p.add_argument("--out", default=None, help="directory (default: next to the log)")
 
+    from .bench import add_bench_parser
     from .compare import add_compare_parser
     from .inject_cmd import add_inject_parser
 
     add_inject_parser(sub)
     add_compare_parser(sub)
+    add_bench_parser(sub)
 
     for role in ("world", "leader", "record"):
         p = sub.add_parser(role, help=f"run the {role} process of a co-simulation")
@@ -165,6 +167,10 @@ def _dispatch(args) -> int:
         from .logtools import cmd_plot
 
         return cmd_plot(args)
+    if cmd == "bench":
+        from .bench import cmd_bench
+
+        return cmd_bench(args)
     if cmd == "compare":
         from .compare import cmd_compare
 
