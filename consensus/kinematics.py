@@ -78,11 +78,11 @@ def rk4_reference(pose: np.ndarray, u: np.ndarray, h: float, substeps: int = 100
 
 
 def no_slip_residual(poses: np.ndarray, dt: float) -> float:
-    """Largest |y' cos(theta) - x' sin(theta)| (eq. 2) along a path, per unit speed.
+    """Largest |y' cos(theta) - x' sin(theta)| (eq. 2) along a path, in m/s.
 
-    Velocities are estimated by central differences of (x, y) and evaluated at the midpoint
-    heading; for the exact step this is zero up to O(dt^2 * curvature) rounding and is
-    reported per metre travelled.
+    Velocities are the chord (x_{k+1} - x_k)/dt against the midpoint heading. For a constant
+    (v, omega) tick the chord of the arc points exactly along the midpoint heading, so for
+    the exact step this is zero up to rounding; a path that slides sideways shows its slip.
     """
     p = np.asarray(poses, dtype=np.float64)
     if p.shape[0] < 2:

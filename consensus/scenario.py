@@ -290,7 +290,7 @@ def _pins(r: _Reader, key: str, n: int, default_pins: tuple[float, ...]) -> tupl
     return tuple(pins)
 
 
-def _topology(top: _Reader, n: int, base: GraphSpec, duration: float) -> TopologySpec:
+def _topology(top: _Reader, n: int, base: GraphSpec, duration: float, dt: float) -> TopologySpec:
     t = top.table("topology")
     segments = [Segment(0.0, base)]
     dwell = None
@@ -314,6 +314,8 @@ def _topology(top: _Reader, n: int, base: GraphSpec, duration: float) -> Topolog
     if has_switch:
         sw = t.table("switching")
         dwell = sw.number("dwell", positive=True)
+        if dwell < dt:
+            raise sw.fail("dwell", f"a dwell >= dt ({dt})", dwell)
         graphs = []
         for g in sw.tables("graphs", required=True):
             graphs.append(GraphSpec(_edges(g, "edges", n), _pins(g, "pins", n, base.pins)))
@@ -426,8 +428,8 @@ def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
     """Parse and validate scenario TOML text."""
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise ScenarioError(f"{src}: not valid TOML: {type(exc).__name__ if isinstance(exc, RecursionError) else exc}") from None
     top = _Reader(data, "", src)
     name = top.string("name", Path(src).stem)
     description = top.string("description", "")
@@ -459,7 +461,7 @@ def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
     gr = top.table("graph", required=True)
     base = GraphSpec(_edges(gr, "edges", n), tuple(r.pin for r in robots))
     gr.done()
-    topology = _topology(top, n, base, duration)
+    topology = _topology(top, n, base, duration, dt)
 
     fr = top.table("formation")
     kind = fr.string("kind", "chained", choices=FORMATIONS)
