@@ -133,3 +133,31 @@ def write_figures(
         plot_inputs(trace, path=out / "inputs.png"),
         plot_error(trace, offsets, settling_time=settling_time, bound_time=bound_time, tol=tol, path=out / "error.png"),
     ]
+
+
+def plot_safety(trace, *, obstacles=(), path: Path) -> Path:
+    """safety.png: the smallest distance between any two robots, and from any robot to any
+    obstacle surface, over time (the summary's min_robot_distance / min_obstacle_clearance)."""
+    poses = np.asarray(trace.poses, dtype=np.float64)
+    t = np.arange(poses.shape[0]) * trace.dt
+    n = poses.shape[1]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    if n >= 2:
+        xy = poses[:, :, :2]
+        d = np.hypot(*(xy[:, :, None, :] - xy[:, None, :, :]).transpose(3, 0, 1, 2))
+        iu = np.triu_indices(n, 1)
+        ax.plot(t, d[:, iu[0], iu[1]].min(axis=1), label="min distance between robots")
+    obs = normalize_obstacles(obstacles)
+    if len(obs):
+        clear = np.min([np.hypot(poses[:, :, 0] - x, poses[:, :, 1] - y) - r for x, y, r in obs], axis=0).min(axis=1)
+        ax.plot(t, clear, label="min clearance to an obstacle")
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("distance [m]")
+    ax.set_title("Safety")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path

@@ -36,5 +36,5 @@ def _report(out: Path, s: dict) -> None:
         f"settling time {'never' if ts is None else f'{ts:.2f} s'}, TV/s v {s['tv_per_s']['v']:.3g}, "
         f"{s['ticks_per_s']:.0f} ticks/s"
     )
-    print(f"wrote {out}/summary.json" + ("" if not (out / 'formation.png').exists() else f", {out}/formation.png, inputs.png, error.png"))
+    print(f"wrote {out}/summary.json" + ("" if not (out / "formation.png").exists() else f", {out}/formation.png, inputs.png, error.png, safety.png"))
     sys.stdout.flush()

@@ -34,10 +34,12 @@ def write_json(path: Path, data: dict) -> None:
 
 
 def write_run_figures(sc, trace, summary: dict, out: Path) -> list[Path]:
-    from .figures import write_figures
+    from .figures import plot_safety, write_figures
 
     bound = (summary.get("settling_bound") or {}).get("consensus")
-    return write_figures(
+    obstacles = [(o.center[0], o.center[1], o.radius) for o in sc.obstacles]
+    safety = plot_safety(trace, obstacles=obstacles, path=out / "safety.png")
+    return [safety] + write_figures(
         trace,
         sc.offsets,
         sc.edge_list,
