@@ -74,7 +74,7 @@ def run_follower(args, bus, stop) -> int:
     ffs: dict[int, tuple] = {}
     k = 0
     idle = max(30.0, 3 * args.deadline, args.startup_timeout)
-    input_wait = 0.5 * args.deadline
+    input_wait = 0.8 * args.deadline  # leaves the control time to reach the world before its deadline
     done = None
     world_gone = False
     kinds = {"clock": "clock", "state": "state", "share": "share", "leader": "leader", "feedforward": "feedforward", "done": "done"}
@@ -153,7 +153,9 @@ def run_follower(args, bus, stop) -> int:
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            item = bus.get(left)
+            # short polls: a SIGTERM does not interrupt a blocking queue get, and with the
+            # router gone (orchestrator killed) nothing else would wake us before `idle`
+            item = bus.get(min(left, 0.25))
             if item is not None:
                 take(item)
         return True
@@ -161,7 +163,8 @@ def run_follower(args, bus, stop) -> int:
     while True:
         if not wait_until(lambda: k in clocks, idle):
             break
-        # a follower that fell behind (stalled) jumps to the newest tick it has heard of
+        # A follower that fell behind (stalled) is already dead for the world: it stays out,
+        # its late controls are rejected by their tick tag, and it exits on done.
         k = max(clocks)
         clock = clocks[k]
         edge_up, pin_up, alive = clock["edges_up"], clock["pins_up"], clock["alive"]

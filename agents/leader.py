@@ -8,6 +8,8 @@ feed-forward u_0 in consensus coordinates goes to ``feedforward`` (every followe
 
 from __future__ import annotations
 
+import time
+
 from chatterfree.consensus.references import leader_trajectory
 from chatterfree.orchestrator import errors
 from chatterfree.orchestrator.roles import fetch_run_config
@@ -37,10 +39,15 @@ def run_leader(args, bus, stop) -> int:
         bus.put(p_ff, wire.encode(wire.feedforward_msg(k, u0)))
 
     done = False
+    last_item = time.monotonic()
     while not stop and not done:
-        item = bus.get(idle)
+        # short polls, so that SIGTERM is seen even when nothing arrives (router gone)
+        item = bus.get(0.25)
         if item is None:
-            break
+            if time.monotonic() - last_item > idle:
+                break
+            continue
+        last_item = time.monotonic()
         if item.tag == "world":
             if item.payload == DELETE:
                 idle = 1.0  # look a little longer for done (it travels on another callback thread)

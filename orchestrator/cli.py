@@ -16,8 +16,13 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports errors as one line and exit code 2."""
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.stderr.write(f"{self.prog}: error: {_one_line(message)}\n")
         raise SystemExit(errors.BAD_INPUT)
+
+
+def _one_line(text: str) -> str:
+    """Error messages stay on one line even when they echo user input with newlines."""
+    return " ".join(text.replace("\r", "\n").split("\n"))
 
 
 def _positive_float(name: str):
@@ -133,10 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(_dispatch(args) or 0)
     except (UsageError, ScenarioError, GraphError, LawError) as exc:
-        sys.stderr.write(f"chatterfree {args.command}: error: {exc}\n")
+        sys.stderr.write(f"chatterfree {args.command}: error: {_one_line(str(exc))}\n")
         return errors.BAD_INPUT
     except errors.RunAborted as exc:
-        sys.stderr.write(f"chatterfree {args.command}: aborted: {exc}\n")
+        sys.stderr.write(f"chatterfree {args.command}: aborted: {_one_line(str(exc))}\n")
         return errors.ABORTED
     except KeyboardInterrupt:
         sys.stderr.write(f"chatterfree {args.command}: interrupted\n")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from chatterfree.transport import keys
 from chatterfree.transport.bus import Bus
-from chatterfree.transport.session import TransportError, free_tcp_endpoint, open_session
+from chatterfree.transport.session import TransportError, build_config, free_tcp_endpoint, open_session
 
 from . import errors
 from .errors import RunAborted, UsageError
@@ -103,12 +103,16 @@ class Swarm:
 
 
 def run_cosim_cli(sc, out: Path, args) -> int:
-    run_id = args.run_id or f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
+    run_id = args.run_id if args.run_id is not None else f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
     try:
         keys.validate_run_id(run_id)
     except ValueError as exc:
         raise UsageError(f"--run-id: {exc}") from None
     listen = args.listen[0] if args.listen else free_tcp_endpoint()
+    try:  # a malformed endpoint or config file is bad input (exit 2), not a failed run
+        build_config(mode="router", listen=[listen], config_file=args.zenoh_config)
+    except TransportError as exc:
+        raise UsageError(str(exc)) from None
     try:
         session = open_session(mode="router", listen=[listen], config_file=args.zenoh_config)
     except TransportError as exc:
@@ -211,6 +215,6 @@ def _print_result(out: Path, s: dict, procs: list[dict], code: int) -> None:
         )
     if bad:
         print("processes: " + "; ".join(bad))
-    files = [f for f in ("run.mcap", "summary.json", "formation.png", "inputs.png", "error.png") if (out / f).exists()]
+    files = [f for f in ("run.mcap", "summary.json", "formation.png", "inputs.png", "error.png", "safety.png") if (out / f).exists()]
     print(f"wrote {', '.join(str(out / f) for f in files)} (exit code {code})")
     sys.stdout.flush()

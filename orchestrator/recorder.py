@@ -146,7 +146,8 @@ def run_recorder(args, bus, stop) -> int:
         trace = builder.finish()
         summary = build_summary(sc, trace, engine="cosim")
         done = builder.done
-        summary["completed"] = bool(done and done["reason"] == "completed")
+        # a forged done can claim completion; the trace itself must reach the last tick too
+        summary["completed"] = bool(done and done["reason"] == "completed" and trace.ticks == sc.ticks)
         summary["end_reason"] = done["reason"] if done else ("interrupted" if stop else "world_lost" if world_lost else "no_done_message")
         summary["log_matches_world"] = bool(done and done["sha256"] == summary["trajectory_sha256"] and done["k"] == trace.ticks)
         world = builder.reports.get("world/0")

@@ -105,14 +105,24 @@ def role_pid(run_id: str, role: str, rid: int = 0, timeout: float = 20.0) -> int
     raise TimeoutError(f"no {role} {rid} process for run {run_id}")
 
 
-def wait_gone(run_id: str, timeout: float) -> list[psutil.Process]:
-    """Wait until no process of the run is left; return those still there at the deadline."""
+def describe(procs: list[psutil.Process]) -> list[str]:
+    out = []
+    for p in procs:
+        try:
+            out.append(f"{p.pid} {' '.join(p.cmdline()[2:6])} [{p.status()}]")
+        except psutil.Error:
+            out.append(f"{p.pid} (gone)")
+    return out
+
+
+def wait_gone(run_id: str, timeout: float, *, exclude: tuple[int, ...] = ()) -> list[str]:
+    """Wait until no process of the run (but ``exclude``) is left; describe those still there at the deadline."""
     end = time.monotonic() + timeout
-    left = run_processes(run_id)
-    while left and time.monotonic() < end:
+    while True:
+        left = [p for p in run_processes(run_id) if p.pid not in exclude]
+        if not left or time.monotonic() >= end:
+            return describe(left) if left else []
         time.sleep(0.05)
-        left = run_processes(run_id)
-    return left
 
 
 # ---------------------------------------------------------------------- a co-simulation run
