@@ -52,13 +52,20 @@ def client_endpoint(listen: str) -> str:
 
 
 def role_commands(sc, run_id: str, endpoint: str, out: Path, *, deadline: float, startup: float,
-                  zenoh_config: str | None, no_figures: bool) -> list[tuple[str, int, list[str]]]:
+                  zenoh_config: str | None, no_figures: bool, world_listen: str | None = None) -> list[tuple[str, int, list[str]]]:
+    """The children of a local run. With ``world_listen`` the world is the Zenoh router (one hop
+    less per message than routing through the orchestrator) and everyone else connects to it."""
     base = [sys.executable, "-m", "chatterfree"]
     common = ["--run", run_id, "--connect", endpoint, "--deadline", repr(deadline), "--startup-timeout", repr(startup)]
     if zenoh_config:
         common += ["--zenoh-config", zenoh_config]
     cmds = [("record", 0, base + ["record", *common, "--out", str(out)] + (["--no-figures"] if no_figures else []))]
-    cmds.append(("world", 0, base + ["world", *common]))
+    if world_listen is None:
+        cmds.append(("world", 0, base + ["world", *common]))
+    else:
+        world_common = [a if a != endpoint else world_listen for a in common]
+        world_common[world_common.index("--connect")] = "--listen"
+        cmds.append(("world", 0, base + ["world", *world_common]))
     cmds.append(("leader", 0, base + ["leader", *common]))
     for i in range(1, sc.n + 1):
         cmds.append(("follower", i, base + ["follower", *common, "--id", str(i)]))
@@ -85,9 +92,17 @@ class Swarm:
         return [p for _r, _i, p in self.procs if p.poll() is None]
 
     def terminate(self, grace: float = GRACE_S) -> None:
+        """SIGTERM the world first (it ends the run with done = interrupted, which the others
+        then see), then everyone; SIGKILL whatever is left after ``grace`` seconds."""
+        end = time.monotonic() + grace
+        world = self.get("world")
+        if world.poll() is None:
+            world.send_signal(signal.SIGTERM)
+            first = min(end, time.monotonic() + 1.5)
+            while world.poll() is None and time.monotonic() < first:
+                time.sleep(0.02)
         for p in self.alive():
             p.send_signal(signal.SIGTERM)
-        end = time.monotonic() + grace
         while self.alive() and time.monotonic() < end:
             time.sleep(0.02)
         for p in self.alive():
@@ -102,6 +117,19 @@ class Swarm:
         return [{"role": r, "id": i, "pid": p.pid, "exit_code": p.returncode} for r, i, p in self.procs]
 
 
+def _connect_to_world(world: subprocess.Popen, endpoint: str, args):
+    """The orchestrator's client session to the world's router, retried until start-up times out."""
+    deadline = time.monotonic() + args.startup_timeout
+    while True:
+        try:
+            return open_session(mode="client", connect=[endpoint], config_file=args.zenoh_config, open_timeout=1.0)
+        except TransportError as exc:
+            if world.poll() is not None:
+                raise RunAborted(f"the world exited with code {world.returncode} before its router came up on {endpoint}") from None
+            if time.monotonic() > deadline:
+                raise RunAborted(f"the world's router did not come up on {endpoint}: {exc}") from None
+
+
 def run_cosim_cli(sc, out: Path, args) -> int:
     run_id = args.run_id if args.run_id is not None else f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
     try:
@@ -113,11 +141,6 @@ def run_cosim_cli(sc, out: Path, args) -> int:
         build_config(mode="router", listen=[listen], config_file=args.zenoh_config)
     except TransportError as exc:
         raise UsageError(str(exc)) from None
-    try:
-        session = open_session(mode="router", listen=[listen], config_file=args.zenoh_config)
-    except TransportError as exc:
-        raise RunAborted(str(exc)) from None
-    bus = Bus(session, run_id)
     config = encode_run_config(sc, record=not args.no_record)
     interrupted = False
 
@@ -128,17 +151,19 @@ def run_cosim_cli(sc, out: Path, args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.perf_counter()
     swarm = None
+    bus = None
     try:
+        endpoint = client_endpoint(listen)
+        cmds = role_commands(sc, run_id, endpoint, out, deadline=args.deadline, startup=args.startup_timeout,
+                             zenoh_config=args.zenoh_config, no_figures=args.no_figures, world_listen=listen)
+        if args.no_record:
+            cmds[0][2].append("--no-mcap")
+        swarm = Swarm(cmds, out / "logs")
+        bus = Bus(_connect_to_world(swarm.get("world"), endpoint, args), run_id)
         bus.serve(keys.scenario(run_id), lambda: config)
         show = not args.quiet and sys.stdout.isatty()
         if show:
             bus.subscribe(keys.clock(run_id), "clock")
-        endpoint = client_endpoint(listen)
-        cmds = role_commands(sc, run_id, endpoint, out, deadline=args.deadline, startup=args.startup_timeout,
-                             zenoh_config=args.zenoh_config, no_figures=args.no_figures)
-        if args.no_record:
-            cmds[0][2].append("--no-mcap")
-        swarm = Swarm(cmds, out / "logs")
         world = swarm.get("world")
         recorder = swarm.get("record")
         world_exit_at = None
@@ -153,6 +178,8 @@ def run_cosim_cli(sc, out: Path, args) -> int:
                     item = bus.get(0.0)
                 if world.poll() is not None and world_exit_at is None:
                     world_exit_at = time.monotonic()
+                    if world.returncode != 0:
+                        break  # the world (the run's router) is gone: nothing else can finish
                 if recorder.poll() is not None and world.poll() is None:
                     time.sleep(0.2)  # the world aborts on the recorder's lost token; give it a moment
                 if not swarm.alive():
@@ -168,11 +195,15 @@ def run_cosim_cli(sc, out: Path, args) -> int:
             swarm.terminate()
         for s, h in old.items():
             signal.signal(s, h)
-        bus.close()
+        if bus is not None:
+            bus.close()
     wall = time.perf_counter() - t0
     procs = swarm.report()
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {"scenario": sc.name, "engine": "cosim", "completed": False}
+    world_rc = next(p["exit_code"] for p in procs if p["role"] == "world")
+    if world_rc not in (0, None) and world_rc < 0 and not interrupted:
+        summary["end_reason"] = "world_lost"  # killed: it was the router, so only we can tell
     summary["run_id"] = run_id
     summary["endpoint"] = listen
     summary["processes"] = procs
