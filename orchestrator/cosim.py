@@ -1,10 +1,11 @@
 """``chatterfree run --engine cosim``: the orchestrator.
 
-It opens the run's Zenoh router on loopback (a free port unless --listen says otherwise),
-serves the scenario to the children, spawns one OS process per role with the same entry
-points a user or compose would use (``chatterfree world|leader|follower|record``), watches
-them, stops everything at the end or on SIGINT/SIGTERM, and completes summary.json with
-each process's pid and exit code.
+It spawns one OS process per role with the same entry points a user or compose would use
+(``chatterfree world|leader|follower|record``). The world is the run's Zenoh router, on
+loopback at a free port unless --listen says otherwise; the orchestrator connects to it as a
+client, serves the scenario to the children, watches them, stops everything at the end or on
+SIGINT/SIGTERM (the world first), and completes summary.json with each process's pid and
+exit code.
 """
 
 from __future__ import annotations
