@@ -60,15 +60,25 @@ def fetch_run_config(bus: Bus, run: str, timeout: float) -> tuple[Scenario, bool
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM; roles poll it in their loops (every wait has a deadline)."""
+    """Set by SIGINT/SIGTERM; roles poll it in their loops (every wait has a deadline).
 
-    def __init__(self) -> None:
+    A watchdog then guarantees the exit: a process still alive ``hard_exit_s`` after the
+    signal (stuck in start-up, or in a put to a router that is gone) leaves with exit code 5.
+    """
+
+    def __init__(self, hard_exit_s: float = 4.0) -> None:
         self.event = threading.Event()
+        self.hard_exit_s = hard_exit_s
+        self._watchdog: threading.Timer | None = None
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handle)
 
     def _handle(self, signum, frame) -> None:
         self.event.set()
+        if self._watchdog is None:
+            self._watchdog = threading.Timer(self.hard_exit_s, os._exit, args=(errors.INTERRUPTED,))
+            self._watchdog.daemon = True
+            self._watchdog.start()
 
     def __bool__(self) -> bool:
         return self.event.is_set()

@@ -11,6 +11,9 @@ import numpy as np
 from chatterfree.consensus.trace import Trace
 
 
+_SEQUENTIAL = ("clock", "state", "applied", "leader")
+
+
 class TraceBuilder:
     def __init__(self, sc) -> None:
         self.sc = sc
@@ -25,16 +28,18 @@ class TraceBuilder:
         self.events: list[dict] = []
         self.done: dict | None = None
         self.reports: dict[str, dict] = {}
+        self.next_k: dict[str, int] = {}
+        self.last_event_k = 0
         self.clock_seen = np.zeros(ticks, dtype=bool)
         self.latest_clock = -1
 
     def add(self, topic: str, msg: dict, *, trusted: bool = False) -> bool:
         """Add one validated message (``topic`` is its key without the run prefix).
 
-        Live, a message is taken only once per tick and slot (first wins) and only if it does
-        not run ahead of the clock: the world publishes clock(k) before anything else of tick
-        k, and the leader sends tick k+1 during tick k. Replays and forged future ticks are
-        refused. Reading a log back (``trusted``) takes what the recorder accepted.
+        Live, clock, state/<i>, applied and leader are taken only as the next tick of their
+        key (first wins), events only in tick order and not ahead of the clock, so replays and
+        forged future ticks are refused. Reading a log back (``trusted``) takes what the
+        recorder accepted.
         Returns whether the message was taken.
         """
         kind = msg["kind"]
@@ -49,8 +54,18 @@ class TraceBuilder:
         if k is None or k > ticks:
             return False
         if not trusted:
-            ahead = 2
-            if k > self.latest_clock + ahead:
+            if kind in _SEQUENTIAL:
+                # Each of these keys has one publisher that sends ticks 0, 1, 2, ... in order,
+                # and Zenoh keeps one key's order; anything but the next tick is a replay or a
+                # forgery, however far this recorder lags behind the run.
+                if k != self.next_k.get(topic, 0):
+                    return False
+                self.next_k[topic] = k + 1
+            elif kind == "event":
+                if k > self.latest_clock + 2 or k < self.last_event_k:
+                    return False
+                self.last_event_k = k
+            elif k > self.latest_clock + 2:
                 return False
         if kind == "clock":
             if k >= ticks or self.clock_seen[k]:
