@@ -94,7 +94,12 @@ def run_world(args, bus, stop) -> int:
         if item.key in follower_key:
             mark_dead(follower_key[item.key], k, "process_exited")
         elif item.key in core_keys:
-            abort = f"{core_keys[item.key]}_lost"
+            # A signal to the whole run (Ctrl-C, or the orchestrator's death) reaches every
+            # process at once; a peer that exits first must not mask it as a lost process.
+            settle = time.monotonic() + 0.3
+            while not stop and time.monotonic() < settle:
+                time.sleep(0.01)
+            abort = "interrupted" if stop else f"{core_keys[item.key]}_lost"
 
     while k < ticks:
         if stop:
