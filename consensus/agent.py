@@ -9,7 +9,6 @@ with their weights, and the leader's reference if its link to the leader is up.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from .formation import FormationMode, wrap_angle
@@ -130,6 +129,3 @@ class FollowerController:
         self.u0_hat = (prev[0] - eta * acc[0], prev[1] - eta * acc[1])
         return self.u0_hat
 
-
-def is_finite_pose(p) -> bool:
-    return all(math.isfinite(float(c)) for c in p)

@@ -7,9 +7,9 @@ Each reference is a consistent unicycle path: its pose evolves by eq. (1) under 
 * circle: the paper's section 5 leader as corrected in paper-notes section 4,
   (cx + R sin(w t + phase), cy - R cos(w t + phase), w t + phase); v0 = R w, omega0 = w.
 * figure8: a lemniscate of Gerono x = A sin(w t), y = B sin(2 w t) / 2 (+ center).
-* waypoints: straight segments at constant speed with turns in place? No: a smooth path
-  that drives each segment at ``speed`` and turns at ``turn_rate`` on the spot at corners,
-  integrated with the exact unicycle step (omega0 = 0 on the straights).
+* waypoints: drives each segment at ``speed`` and turns on the spot at ``turn_rate`` at
+  the corners, integrated with the exact unicycle step (omega0 = 0 on the straights, so
+  only the point-ahead formation can follow it).
 * straight: a line from ``start`` at heading ``heading`` and ``speed``.
 * apf: see :mod:`chatterfree.consensus.apf` (potential-field leader around obstacles).
 """

@@ -102,10 +102,3 @@ def run_role(args) -> int:
         bus.close()
         sys.stdout.flush()
 
-
-def exit_code_for_stop(stop: StopFlag) -> int:
-    return errors.INTERRUPTED if stop else errors.OK
-
-
-def pid() -> int:
-    return os.getpid()
