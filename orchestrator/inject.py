@@ -195,7 +195,11 @@ def hostile_payloads(topic: str, current: int, *, big: bool = True, seed: int | 
     fields = [f for f in good if f not in ("v", "kind")]
     if fields:
         out.append(("missing_field", raw_msgpack({k: v for k, v in good.items() if k != fields[-1]})))
-        out.append(("wrong_type", raw_msgpack({**good, fields[-1]: "x"})))
+        # a value of another type than the field's own (a str field gets an int): a string
+        # "reason" would still be a well-formed done, which ends the run (an attacker's win,
+        # tested separately)
+        wrong = 5 if isinstance(good[fields[-1]], str) else "x"
+        out.append(("wrong_type", raw_msgpack({**good, fields[-1]: wrong})))
     if "k" in good:
         out.append(("k_bool", raw_msgpack({**good, "k": True})))
         out.append(("k_negative", raw_msgpack({**good, "k": -1})))
