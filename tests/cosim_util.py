@@ -67,3 +67,27 @@ def run_processes(run_id: str) -> list[psutil.Process]:
             except psutil.NoSuchProcess:
                 pass
     return found
+
+
+def run_services(cmds, log_dir: Path, timeout: float, prefix: list[str] | None = None) -> tuple[dict, dict]:
+    """Start each (name, argv) service as its own process (recorder without figures), wait for
+    all within ``timeout`` s, kill what is left; returns (exit codes, log tails) by name."""
+    import time
+
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for name, argv in cmds:
+            with open(log_dir / f"{name}.log", "wb") as log:
+                procs[name] = subprocess.Popen((prefix or []) + CLI + argv + (["--no-figures"] if name == "recorder" else []),
+                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        end = time.monotonic() + timeout
+        for p in procs.values():
+            p.wait(timeout=max(1.0, end - time.monotonic()))
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+    codes = {n: p.returncode for n, p in procs.items()}
+    logs = {n: (log_dir / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+    return codes, logs

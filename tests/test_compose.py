@@ -17,6 +17,8 @@ from chatterfree.orchestrator.compose import (compose_document, compose_text, fu
                                               substitute_env)
 from chatterfree.transport.session import free_tcp_endpoint
 
+from cosim_util import run_services
+
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE = REPO / "compose.yaml"
 CF = [sys.executable, "-m", "chatterfree.orchestrator.compose"]  # `chatterfree`, with serve/compose wired in
@@ -171,22 +173,7 @@ def test_serve_runs_a_swarm_started_elsewhere(tmp_path):
     expected = inproc_hash(sc, tmp_path / "inproc")
     ep = free_tcp_endpoint()
     cmds = service_commands(str(sc), 4, run="serve-t1", connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=30)
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        for name, argv in cmds:
-            with open(tmp_path / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen(CF + argv + (["--no-figures"] if name == "recorder" else []),
-                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        end = time.monotonic() + 90
-        for p in procs.values():
-            p.wait(timeout=max(1.0, end - time.monotonic()))
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-    codes = {n: p.returncode for n, p in procs.items()}
-    logs = {n: (tmp_path / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+    codes, logs = run_services(cmds, tmp_path, timeout=90)
     assert all(c == 0 for c in codes.values()), (codes, logs)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["completed"] and summary["trajectory_sha256"] == expected

@@ -22,6 +22,8 @@ from chatterfree.orchestrator.compose import service_commands
 from chatterfree.transport import Bus, TransportError, keys, open_session
 from chatterfree.transport.session import free_tcp_endpoint
 
+from cosim_util import run_services
+
 CF = [sys.executable, "-m", "chatterfree.orchestrator.compose"]  # `chatterfree`, with serve wired in
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
@@ -94,22 +96,7 @@ def test_swarm_over_mtls_matches_inproc(tmp_path, pki):
     ep = tls_endpoint()
     cmds = service_commands(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"),
                             startup_timeout=30, zenoh_config=pki["good"])
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        for name, argv in cmds:
-            with open(tmp_path / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen(CF + argv + (["--no-figures"] if name == "recorder" else []),
-                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        end = time.monotonic() + 120
-        for p in procs.values():
-            p.wait(timeout=max(1.0, end - time.monotonic()))
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-    codes = {n: p.returncode for n, p in procs.items()}
-    logs = {n: (tmp_path / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+    codes, logs = run_services(cmds, tmp_path, timeout=120)
     assert all(c == 0 for c in codes.values()), (codes, logs)
     assert f"as router on {ep}" in logs["orchestrator"]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
