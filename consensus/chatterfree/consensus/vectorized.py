@@ -347,11 +347,12 @@ class _Links:
 
 def _wrap(d: np.ndarray) -> np.ndarray:
     """formation.wrap_angle on an array: (d + pi) % (2 pi) - pi with Python's float %."""
-    m = np.fmod(d + math.pi, TWO_PI)
+    m: np.ndarray = np.fmod(d + math.pi, TWO_PI)
     neg = m < 0.0
     if np.count_nonzero(neg):
         m = np.where(neg, m + TWO_PI, m)
-    return m - math.pi
+    wrapped: np.ndarray = m - math.pi  # numpy's stubs type an array minus a float as Any
+    return wrapped
 
 
 # ------------------------------------------------------------------------------ engine
