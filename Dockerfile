@@ -22,7 +22,10 @@ COPY transport ./transport
 COPY runtime ./runtime
 COPY world ./world
 COPY agents ./agents
+COPY recorder ./recorder
+COPY drawing ./drawing
 COPY orchestrator ./orchestrator
+COPY api ./api
 RUN python3 -m venv /opt/chatterfree \
  && /opt/chatterfree/bin/pip install --quiet . \
  && /opt/chatterfree/bin/pip uninstall --quiet --yes pip setuptools \

@@ -65,7 +65,7 @@ screenshots: install
 	$(BIN)/python tools/screenshots.py --out docs/img --work runs/screenshots
 
 foxglove-layout: install
-	$(BIN)/python -m chatterfree.orchestrator.view.layout docs/foxglove-layout.json
+	$(BIN)/python -m chatterfree.drawing.layout docs/foxglove-layout.json
 
 # docs/wire.md and the packaged JSON Schema, from the key and wire tables (a test checks both)
 wire-docs: install

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from chatterfree.consensus.engine import run_inproc
 from chatterfree.consensus.scenario import load_scenario
 from chatterfree.consensus.trace import trajectory_sha256
-from chatterfree.orchestrator.record.runlog import load_run
+from chatterfree.recorder.runlog import load_run
 from chatterfree.runtime import exits
 from chatterfree.transport import wire
 from support.intruder import Intruder

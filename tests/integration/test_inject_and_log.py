@@ -53,7 +53,7 @@ def test_isolate_robot_3_by_command_then_recover(tmp_path):
     # and recovers once its links are back.
     from chatterfree.consensus.engine import run_inproc
     from chatterfree.consensus.metrics import formation_errors
-    from chatterfree.orchestrator.record.runlog import load_run
+    from chatterfree.recorder.runlog import load_run
 
     run = load_run(out / "run.mcap")
     sc, trace = run.scenario, run.trace

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from chatterfree.consensus.scenario import load_scenario
-from chatterfree.orchestrator.record.runlog import load_run
+from chatterfree.recorder.runlog import load_run
 from chatterfree.runtime import exits
 from support.procs import chatterfree_cmd
 

@@ -22,9 +22,10 @@ from mcap_protobuf.decoder import DecoderFactory
 from chatterfree.consensus.engine import run_inproc
 from chatterfree.consensus.scenario import load_scenario, parse_scenario
 from chatterfree.consensus.trace import trajectory_sha256
-from chatterfree.orchestrator.record.mcapfile import RunLogWriter, read_run_log
-from chatterfree.orchestrator.record.recorder import Recorder, RecorderConfig, scenario_meta
-from chatterfree.orchestrator.record.runlog import load_run, summarize
+from chatterfree.drawing.outputs import recorder_outputs
+from chatterfree.recorder.mcapfile import RunLogWriter, read_run_log
+from chatterfree.recorder.recorder import Recorder, RecorderConfig, scenario_meta
+from chatterfree.recorder.runlog import load_run, summarize
 from chatterfree.runtime.exits import UsageError
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import PUT, Item
@@ -53,7 +54,7 @@ def record(sc, out: Path, *, chunk_size: int = 4 << 20, until: int | None = None
     trace = run_inproc(sc)
     log = RunLogWriter(out / "run.mcap", scenario_toml=sc.source, scenario_meta=scenario_meta(sc), version="9.9", robots=sc.n,
                        dt=sc.dt, offsets=sc.offsets, edges=sc.edge_list, obstacles=[], chunk_size=chunk_size)
-    rec = Recorder(RecorderConfig(run=RUN, out=out, figures=False), sc, Null(), log=log)
+    rec = Recorder(RecorderConfig(run=RUN, out=out, figures=False), sc, Null(), log=log, outputs=recorder_outputs())
     zid = {"world": "a0", "leader": "b0", "record": "c0", **{f"follower/{i}": f"d{i}" for i in range(1, sc.n + 1)}}
     for who, z in zid.items():
         role, _, rid = who.partition("/")
@@ -208,7 +209,7 @@ def test_header_only_file_still_has_its_scenario(tmp_path):
 CHILD = textwrap.dedent(
     """
     import sys, time
-    from chatterfree.orchestrator.record.mcapfile import RunLogWriter
+    from chatterfree.recorder.mcapfile import RunLogWriter
     from chatterfree.transport import wire
     path = sys.argv[1]
     w = RunLogWriter(path, scenario_toml="x = 1\\n", scenario_meta={}, version="t", robots=1, dt=0.01,

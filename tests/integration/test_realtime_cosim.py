@@ -12,7 +12,7 @@ import os
 
 import pytest
 
-from chatterfree.orchestrator.record.mcapfile import read_run_log
+from chatterfree.recorder.mcapfile import read_run_log
 from chatterfree.transport import wire
 from support.swarm import cosim, run_cli
 

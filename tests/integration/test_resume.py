@@ -14,7 +14,7 @@ from chatterfree.consensus.engine import run_inproc
 from chatterfree.consensus.resume import Outage
 from chatterfree.consensus.scenario import load_scenario
 from chatterfree.consensus.trace import trajectory_sha256
-from chatterfree.orchestrator.record.runlog import load_run
+from chatterfree.recorder.runlog import load_run
 from chatterfree.runtime import exits
 from support.intruder import Intruder
 from support.procs import role_pid, wait_gone

@@ -28,10 +28,10 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from chatterfree.consensus.metrics import formation_errors
-from chatterfree.orchestrator.record.runlog import load_run
-from chatterfree.orchestrator.view import style
-from chatterfree.orchestrator.view.foxglove import channel_schemas
-from chatterfree.orchestrator.view.layout import series_paths
+from chatterfree.drawing import style
+from chatterfree.drawing.foxglove import channel_schemas
+from chatterfree.drawing.layout import series_paths
+from chatterfree.recorder.runlog import load_run
 from chatterfree.transport.session import free_tcp_endpoint
 from support.procs import chatterfree_cmd
 from support.rrd import RERUN, entity_paths, read_rrd, verify

@@ -7,7 +7,7 @@ import struct
 import numpy as np
 
 from chatterfree.consensus.trace import Trace
-from chatterfree.orchestrator.view.figures import write_figures
+from chatterfree.drawing.figures import write_figures
 
 
 def synth(n=4, k_ticks=300, dt=0.02):

@@ -21,7 +21,7 @@ import pytest
 import chatterfree
 
 ROOT = Path(__file__).resolve().parents[2]
-PORTIONS = ("consensus", "transport", "runtime", "world", "agents", "orchestrator")
+PORTIONS = ("consensus", "transport", "runtime", "world", "agents", "recorder", "drawing", "orchestrator", "api")
 
 
 def all_modules() -> list[str]:
@@ -67,7 +67,8 @@ def test_layer_contract_holds():
     ("consensus/chatterfree/consensus/laws.py", "chatterfree.transport.wire"),
     ("transport/chatterfree/transport/keys.py", "chatterfree.runtime.exits"),
     ("world/chatterfree/world/lockstep.py", "chatterfree.agents.follower"),
-    ("orchestrator/chatterfree/orchestrator/view/figures.py", "chatterfree.orchestrator.record.runlog"),
+    ("recorder/chatterfree/recorder/recorder.py", "chatterfree.drawing.figures"),
+    ("drawing/chatterfree/drawing/style.py", "chatterfree.orchestrator.launch.local"),
 ])
 def test_layer_contract_catches_an_upward_import(tmp_path, module, upward):
     for p in PORTIONS:

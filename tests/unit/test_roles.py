@@ -465,7 +465,7 @@ def test_a_replacement_follower_rejoins_in_memory():
 # ----------------------------------------------------------------------------- resume
 def builder_of(sc, sent, until: int):
     """What a recorder would have logged of ``sent`` before the world died at tick ``until``."""
-    from chatterfree.orchestrator.record.tracebuild import TraceBuilder
+    from chatterfree.recorder.tracebuild import TraceBuilder
 
     b = TraceBuilder(sc)
     for _name, key, payload in sent:
@@ -478,7 +478,7 @@ def builder_of(sc, sent, until: int):
 
 
 def loaded(sc, b):
-    from chatterfree.orchestrator.record.runlog import LoadedRun
+    from chatterfree.recorder.runlog import LoadedRun
     from chatterfree.runtime.rejections import Rejections
 
     return LoadedRun(sc, b.finish(), b, None, Rejections())  # type: ignore[arg-type]
@@ -599,7 +599,7 @@ def test_realtime_world_in_memory_with_instant_delivery_equals_inproc():
 def test_recorder_holds_the_worlds_samples_until_its_token_then_refuses_other_sessions(tmp_path):
     """The world may start before the recorder's token history query answers: its first clock
     and applied must wait for the world's token, not be refused as coming from a stranger."""
-    from chatterfree.orchestrator.record.recorder import Recorder, RecorderConfig
+    from chatterfree.recorder.recorder import Recorder, RecorderConfig
 
     sc = short("paper", 0.3)
     bus, _world = swarm(sc)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from chatterfree.consensus.scenario import load_scenario
-from chatterfree.orchestrator.view import rerun as rview
-from chatterfree.orchestrator.view import style
-from chatterfree.orchestrator.view.foxglove import FoxgloveFrames
-from chatterfree.orchestrator.view.layout import layout_json, series_paths
+from chatterfree.drawing import rerun as rview
+from chatterfree.drawing import style
+from chatterfree.drawing.foxglove import FoxgloveFrames
+from chatterfree.drawing.layout import layout_json, series_paths
 from chatterfree.orchestrator.view.live import LiveViewer
 from chatterfree.runtime.process import RunSetup
 from chatterfree.transport import wire

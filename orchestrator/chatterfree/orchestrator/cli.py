@@ -328,7 +328,10 @@ def _cmd_role(args: argparse.Namespace) -> int:
     elif args.command == "follower":
         from chatterfree.agents.follower import main as role_main
     else:
-        from .record.recorder import main as role_main
+        from chatterfree.drawing.outputs import recorder_outputs
+        from chatterfree.recorder.recorder import main as record_main
+
+        return record_main(cfg, recorder_outputs())
     return role_main(cfg)
 
 

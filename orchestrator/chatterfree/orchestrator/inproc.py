@@ -52,7 +52,7 @@ def write_outputs(sc: Scenario, trace: Trace, summary: dict[str, Any], out: Path
     (out / "scenario.toml").write_text(sc.source)
     written = [out / "summary.json", out / "scenario.toml"]
     if figures:
-        from .view.figures import write_run_figures
+        from chatterfree.drawing.figures import write_run_figures
 
         written += list(write_run_figures(sc, trace, summary, out))
     return written

@@ -8,9 +8,8 @@ import sys
 from pathlib import Path
 
 from chatterfree.consensus.summary import build_summary
+from chatterfree.recorder.runlog import load_run, summarize
 from chatterfree.runtime.files import write_json
-
-from .record.runlog import load_run, summarize
 
 
 def cmd_summarize(args: argparse.Namespace) -> int:
@@ -24,9 +23,10 @@ def cmd_summarize(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from chatterfree.drawing.rerun import replay_trace, spawnable_viewer
+    from chatterfree.drawing.style import SceneGeometry
+
     from .view.cliargs import replay_options
-    from .view.rerun import replay_trace, spawnable_viewer
-    from .view.style import SceneGeometry
 
     if not args.save:
         spawnable_viewer()  # no viewer binary or no display: say so before loading the log
@@ -41,7 +41,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from .view.figures import write_run_figures
+    from chatterfree.drawing.figures import write_run_figures
 
     run = load_run(args.log)
     out = Path(args.out) if args.out else Path(args.log).resolve().parent

@@ -23,11 +23,10 @@ from chatterfree.consensus.engine import run_inproc
 from chatterfree.consensus.resume import Outage, ResumePoint, ResumeRefused
 from chatterfree.consensus.summary import build_summary
 from chatterfree.consensus.trace import Trace
+from chatterfree.recorder.runlog import LoadedRun, load_run, segments
 from chatterfree.runtime import exits
 from chatterfree.runtime.exits import UsageError
 from chatterfree.runtime.files import write_json
-
-from .record.runlog import LoadedRun, load_run, segments
 
 __all__ = ["resume_point", "resume_inproc", "resume_cosim"]
 
@@ -145,7 +144,7 @@ def _write(run_dir: Path, summary: dict[str, Any], sc: Any, trace: Trace, figure
     try:
         write_json(run_dir / "summary.json", summary)
         if figures:
-            from .view.figures import write_run_figures
+            from chatterfree.drawing.figures import write_run_figures
 
             write_run_figures(sc, trace, summary, run_dir)
     except OSError as exc:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from chatterfree.consensus.scenario import Scenario
+from chatterfree.recorder.runlog import degraded
 from chatterfree.runtime import exits
 from chatterfree.runtime.exits import RunAborted, UsageError
 from chatterfree.runtime.files import write_json
@@ -36,7 +37,6 @@ from chatterfree.transport import keys, wire
 from chatterfree.transport.link import PUT, Link
 from chatterfree.transport.session import SecureIdentity, TransportError, build_config, free_tcp_endpoint, open_session
 
-from ..record.runlog import degraded
 from .plan import Service, plan
 from .security import check_endpoints, check_listen, write_credentials
 

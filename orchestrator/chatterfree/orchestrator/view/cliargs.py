@@ -90,7 +90,7 @@ def run_viewer_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     if args.view_url:
         argv += ["--view-url", args.view_url]
     elif rerun:
-        from .rerun import spawnable_viewer
+        from chatterfree.drawing.rerun import spawnable_viewer
 
         spawnable_viewer()  # refuse now, before a swarm starts
     else:
@@ -116,6 +116,6 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def replay_options(args: argparse.Namespace) -> Any:
-    from .rerun import ViewOptions
+    from chatterfree.drawing.rerun import ViewOptions
 
     return ViewOptions(trail_s=getattr(args, "trail", 10.0), camera=getattr(args, "camera", "follow"))

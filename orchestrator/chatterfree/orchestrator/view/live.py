@@ -27,15 +27,14 @@ from typing import Any
 import numpy as np
 
 from chatterfree.consensus.metrics import formation_errors
+from chatterfree.drawing.foxglove import FoxgloveFrames, channel_schemas
+from chatterfree.drawing.style import SceneGeometry
 from chatterfree.runtime import exits
 from chatterfree.runtime.exits import UsageError
 from chatterfree.runtime.process import Connection, RunSetup, connect, fetch_run
 from chatterfree.runtime.stopflag import StopFlag
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import DELETE, Item, Link
-
-from .foxglove import FoxgloveFrames, channel_schemas
-from .style import SceneGeometry
 
 __all__ = ["LiveConfig", "LiveStats", "LiveViewer", "FoxgloveOut", "main"]
 
@@ -279,7 +278,7 @@ def _flush_pending(pending: dict[str, Item], viewer: LiveViewer, ctx: wire.Ctx) 
 
 def main(cfg: LiveConfig) -> int:
     """``chatterfree view``: returns the exit code."""
-    from . import rerun as rview
+    from chatterfree.drawing import rerun as rview
 
     if cfg.rerun and not cfg.save and not cfg.url:
         rview.spawnable_viewer()  # a missing viewer binary is bad input, before anything connects

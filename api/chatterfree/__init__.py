@@ -1,10 +1,10 @@
 """chatterfree: distributed, chatter-free formation control of unicycle robots, co-simulated over Zenoh.
 
-The distribution is split over several source folders (``consensus/``, ``transport/``,
-``runtime/``, ``world/``, ``agents/``, ``orchestrator/``), each holding one part of the
-``chatterfree`` package. In a wheel they are one directory; in a source checkout
-``extend_path`` joins them, in place, so that import machinery and tools that read
-``__spec__`` see every part.
+The distribution is split over one source folder per layer (``consensus/``, ``transport/``,
+``runtime/``, ``world/``, ``agents/``, ``recorder/``, ``drawing/``, ``orchestrator/`` and
+``api/``, which holds this package root), each holding one part of the ``chatterfree``
+package. In a wheel they are one directory; in a source checkout ``extend_path`` joins them,
+in place, so that import machinery and tools that read ``__spec__`` see every part.
 """
 
 import pkgutil as _pkgutil

@@ -16,10 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
-from chatterfree.consensus.metrics import formation_errors
 from chatterfree.consensus.scenario import Scenario
+from chatterfree.consensus.trace import Trace
 from chatterfree.runtime import exits
 from chatterfree.runtime.files import write_json
 from chatterfree.runtime.process import RoleConfig, RunSetup, run_process
@@ -33,7 +31,7 @@ from .mcapfile import LogWriteError, RunLogWriter
 from .runlog import degraded, prefill, run_summary
 from .tracebuild import TraceBuilder
 
-__all__ = ["RecorderConfig", "Recorder", "main", "scenario_meta"]
+__all__ = ["RecorderConfig", "Recorder", "RunOutputs", "main", "scenario_meta"]
 
 REPORTS_GRACE_S = 3.0  # after done, how long to wait for the processes' reports
 RECOVER_GRACE_S = 30.0  # after done, how long to wait for ticks still being fetched from the world's cache
@@ -44,6 +42,17 @@ MAX_UNVOUCHED = 4096  # samples held until their author's token is seen; beyond 
 def scenario_meta(sc: Scenario) -> dict[str, str]:
     return {"name": sc.name, "origin": sc.origin, "robots": str(sc.n), "dt": repr(sc.dt), "duration": repr(sc.duration),
             "law": sc.law.kind, "discretisation": sc.law.discretisation, "formation": sc.formation.kind, "seed": str(sc.seed)}
+
+
+@dataclass(frozen=True)
+class RunOutputs:
+    """What the recorder writes besides the wire channels once the run is over. The drawing
+    layer sits above the roles, so the command that starts the recorder hands these in
+    (``chatterfree.drawing.outputs.recorder_outputs``); without them only the wire channels
+    and summary.json are written."""
+
+    log_channels: Callable[[RunLogWriter, Scenario, Trace], None] | None = None  # into run.mcap, before it closes
+    files: Callable[[Scenario, Trace, dict[str, object], Path], object] | None = None  # the figures, into the output directory
 
 
 @dataclass(frozen=True)
@@ -62,11 +71,12 @@ class Recorder(Role):
     role = "record"
 
     def __init__(self, cfg: RecorderConfig, sc: Scenario, out: Outbox, *, now: Callable[[], float] = time.monotonic,
-                 log: RunLogWriter | None = None, builder: TraceBuilder | None = None) -> None:
+                 log: RunLogWriter | None = None, builder: TraceBuilder | None = None, outputs: RunOutputs = RunOutputs()) -> None:
         super().__init__(out, wire.Ctx(robots=sc.n, edges=len(sc.edge_list)), now)
         self.cfg, self.sc = cfg, sc
         self.head = keys.prefix(cfg.run) + "/"
         self.log = log
+        self.outputs = outputs
         self.log_error: str | None = None
         self.builder = builder if builder is not None else TraceBuilder(sc)
         self.expected_reports = {f"follower/{i}" for i in range(1, sc.n + 1)} | {"leader/0", "world/0"}
@@ -205,22 +215,17 @@ class Recorder(Role):
             say(f"recorder: cannot write {out / 'summary.json'}: {exc.strerror or exc}")
             self.summary["summary_error"] = str(exc)
         if self.log is not None:
-            try:
-                from chatterfree.orchestrator.view.foxglove import write_viewer_channels
-
-                err = formation_errors(trace.poses, trace.leader, sc.offsets)
-                obstacles = np.asarray([(o.center[0], o.center[1], o.radius) for o in sc.obstacles]).reshape(-1, 3)
-                write_viewer_channels(self.log, trace, sc.offsets, sc.edge_list, obstacles, err,
-                                      every=max(1, int(round(0.02 / sc.dt))))
-            except LogWriteError as exc:
-                self.log_error = str(exc)
-                say(f"recorder: could not finish the log: {exc}")
+            if self.outputs.log_channels is not None:
+                try:
+                    self.outputs.log_channels(self.log, sc, trace)
+                except LogWriteError as exc:
+                    self.log_error = str(exc)
+                    say(f"recorder: could not finish the log: {exc}")
             self.log.close()
-        if self.cfg.figures and summary.get("completed") and trace.ticks > 0 and "summary_error" not in self.summary:
-            from chatterfree.orchestrator.view.figures import write_run_figures
-
+        if (self.cfg.figures and self.outputs.files is not None and summary.get("completed") and trace.ticks > 0
+                and "summary_error" not in self.summary):
             try:
-                write_run_figures(sc, trace, summary, out)
+                self.outputs.files(sc, trace, summary, out)
             except OSError as exc:
                 say(f"recorder: cannot write the figures: {exc.strerror or exc}")
         if self.interrupted:
@@ -234,7 +239,7 @@ class Recorder(Role):
         return wire.report("record", 0, self.rejected.as_dict(), {"log_error": self.log_error} if self.log_error else {})
 
 
-def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: object) -> Recorder:
+def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: object, outputs: RunOutputs = RunOutputs()) -> Recorder:
     from chatterfree import __version__
 
     sc = setup.scenario
@@ -267,8 +272,8 @@ def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: object) -> Record
                                obstacles=[(o.center[0], o.center[1], o.radius) for o in sc.obstacles], extra_meta=extra)
         except LogWriteError as exc:
             raise exits.RunAborted(str(exc)) from None
-    return Recorder(rcfg, sc, out, log=log, builder=builder)
+    return Recorder(rcfg, sc, out, log=log, builder=builder, outputs=outputs)
 
 
-def main(cfg: RoleConfig) -> int:
-    return run_process(cfg, build)
+def main(cfg: RoleConfig, outputs: RunOutputs = RunOutputs()) -> int:
+    return run_process(cfg, lambda c, s, o, link: build(c, s, o, link, outputs))

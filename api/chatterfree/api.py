@@ -190,7 +190,7 @@ def _run_cosim(sc: Scenario, out: str | os.PathLike[str] | None, *, figures: boo
         raise RuntimeError("run(engine='cosim') must be called from the main thread (it handles SIGINT and SIGTERM for its processes)")
     from chatterfree.orchestrator.launch.local import check_capacity, run_local
     from chatterfree.orchestrator.launch.plan import startup_timeout_for
-    from chatterfree.orchestrator.record.runlog import load_run
+    from chatterfree.recorder.runlog import load_run
     from chatterfree.runtime.exits import RunAborted
     from chatterfree.runtime.files import prepare_out_dir
 
@@ -223,7 +223,7 @@ def open_log(path: str | os.PathLike[str]) -> Result:
     A log cut short by a crash gives its complete prefix. The log's scenario is loaded as it
     was run (a user law's entry must be importable here too).
     """
-    from chatterfree.orchestrator.record.runlog import load_run, run_summary
+    from chatterfree.recorder.runlog import load_run, run_summary
 
     loaded = load_run(os.fspath(path))
     summary = run_summary(loaded.scenario, loaded.trace, loaded.builder)

@@ -5,7 +5,7 @@ a top-down 3D scene that follows the formation frame, the formation error on a l
 v and omega of every robot, the links' states, and the event log. The plots expand each
 per-robot array by index, so one layout fits any number of robots.
 
-``python -m chatterfree.orchestrator.view.layout [OUT.json]`` writes it (default: stdout).
+``python -m chatterfree.drawing.layout [OUT.json]`` writes it (default: stdout).
 """
 
 from __future__ import annotations
