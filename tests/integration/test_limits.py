@@ -3,7 +3,6 @@ disk), without a traceback, without running anything, and without growing memory
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -150,8 +149,8 @@ def test_an_unwritable_out_directory(tmp_path):
     assert "--out" in err
 
 
-def test_a_truncated_log_summarizes_and_plots(tmp_path):
-    """summarize and plot on a log cut before its first chunk: an honest summary, no traceback."""
+def test_a_truncated_log_is_refused_by_summarize_and_plot(tmp_path):
+    """summarize and plot on a log cut before its first chunk: no tick, refused in one line (exit 2)."""
     out = tmp_path / "r"
     code, _o, err, _p = run_measured(["run", paper_with(tmp_path, "p3", duration="3.0").as_posix(), "--out", str(out),
                                       "--no-figures", "--quiet"], timeout=300)
@@ -160,8 +159,8 @@ def test_a_truncated_log_summarizes_and_plots(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(log[:4096])
     code, sout, err, _p = run_measured(["summarize", str(cut)])
-    assert code == exits.OK and "Traceback" not in err
-    s = json.loads(sout)
-    assert s["completed"] is False and s["ticks"] == 0
+    one_line_refusal(code, err)
+    assert sout == "" and f"{cut}: no tick could be read (" in err
     code, _o, err, _p = run_measured(["plot", str(cut), "--out", str(tmp_path / "figs")])
-    assert "Traceback" not in err and code in (exits.OK, exits.BAD_INPUT), err
+    one_line_refusal(code, err)
+    assert not (tmp_path / "figs").exists()

@@ -202,8 +202,8 @@ def test_header_only_file_still_has_its_scenario(tmp_path):
         w.close()
     run = load_run(copy)
     assert run.log.recovered and run.log.scenario_toml == sc.source and run.trace.ticks == 0
-    s = summarize(copy)  # a run that never started: an honest summary, not a traceback
-    assert s["completed"] is False and s["ticks"] == 0 and s["final_formation_error"] is None
+    with pytest.raises(UsageError, match=r"no tick could be read \(the file is cut short before any message of the world: EndOfFile\)"):
+        summarize(copy)  # a run that never started: refused in one line, not a summary of zeros
 
 
 CHILD = textwrap.dedent(
@@ -273,7 +273,9 @@ def test_malformed_messages_in_a_log_are_rejected_by_reason(tmp_path, payload):
     run = load_run(p)
     assert run.trace.ticks == 0 and sum(run.rejected.values()) == 3
     r = run_cli(["summarize", str(p)], timeout=60)
-    assert r.returncode == 0 and "Traceback" not in r.stderr and json.loads(r.stdout)["completed"] is False
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == "", r.stderr
+    assert re.fullmatch(rf"chatterfree summarize: error: {re.escape(str(p))}: no tick could be read \(no valid clock or applied "
+                        r"message among the 3 messages of the world; refused: [a-z_]+ \d(, [a-z_]+ \d)*\)\n", r.stderr), r.stderr
 
 
 def test_a_log_that_declares_more_than_the_limits_is_refused_in_one_line(tmp_path):

@@ -13,6 +13,14 @@ For fixed_time (u = -alpha sig(e)^p - beta sig(e)^q, p > 1 > q) with n agents:
     V' <= -A V^P - B V^Q,  P = (1+p)/2, Q = (1+q)/2,
     A = alpha n^((1-p)/2) (2 lambda_min)^P,  B = beta (2 lambda_min)^Q
     =>  t_s <= 1/(A (P-1)) + 1/(B (1-Q))   for every initial state.
+
+These bounds are for the continuous-time loop. A sampled run (zero-order hold, step h) does
+not settle in finite time: near zero its feedback is linear, w_i = s_i e_i with s_i the slope
+of e -> w at 0 under the discretisation, so the disagreement follows xi <- (I - h S M) xi and
+shrinks by rho = spectral radius of (I - h S M) per tick (:func:`sampled_tail_rate`). For the
+default implicit-network evaluation of a law steeper than linear at 0 (continuous, sign,
+fixed_time), h S = K^-1 with K = diag(2 d_i + a_i0), the agents' Gershgorin weights, and a
+decade of disagreement costs h ln 10 / -ln(1 - lambda_min(K^-1 M)) ~ h ln 10 / lambda_min s.
 """
 
 from __future__ import annotations
@@ -112,3 +120,57 @@ def beta_for_bound(t_target: float, kind: str, alpha: float, gamma: float, m: np
         else:
             hi = mid
     return hi
+
+
+def tail_slopes(kind: str, alpha: float, beta: float, m: np.ndarray, h: float, scheme: str) -> np.ndarray | None:
+    """Per agent, the slope at e = 0 of the sampled feedback e -> w (laws.Law.evaluate), or None
+    where it is infinite (the explicit evaluation of a law steeper than linear at 0: it chatters).
+
+    kappa_i = d_i + a_i0 (M's diagonal) and G_i = 2 d_i + a_i0 (M's absolute row sum) are the
+    agents' weights of the implicit and implicit-network evaluations."""
+    kappa = np.diag(m).astype(np.float64)
+    gersh = np.abs(m).sum(axis=1).astype(np.float64)
+    lin = 0.0 if kind == "fixed_time" else alpha
+    if kind == "linear":  # phi(e) = (alpha + beta) e
+        if scheme == "explicit":
+            return np.full(m.shape[0], alpha + beta)
+        if scheme == "implicit":  # w = alpha e + beta z, z (1 + h kappa beta) = e
+            slopes: np.ndarray = alpha + beta / (1.0 + h * kappa * beta)
+            return slopes
+        network: np.ndarray = (alpha + beta) / (1.0 + h * gersh * (alpha + beta))
+        return network
+    # psi's slope at 0 is infinite (sig^gamma, gamma < 1; sign; sig^q, q < 1)
+    if scheme == "explicit":
+        return None
+    if scheme == "implicit":  # w = a e + psi(z), z + h kappa psi(z) = e: psi(z) -> e / (h kappa)
+        local: np.ndarray = lin + 1.0 / (h * kappa)
+        return local
+    steep: np.ndarray = 1.0 / (h * gersh)  # z + h G phi(z) = e: w = (e - z) / (h G), z / e -> 0
+    return steep
+
+
+def sampled_tail_rate(kind: str, alpha: float, beta: float, m: np.ndarray, h: float, scheme: str) -> float | None:
+    """The rate r (1/s) at which a sampled run's disagreement shrinks near zero, ~exp(-r t):
+    r = -ln(rho) / h with rho the spectral radius of I - h S M (S = diag(:func:`tail_slopes`)).
+    None where there is no linear tail (rho >= 1, or an infinite slope); inf for a dead-beat
+    loop (rho = 0). Assumes every link up without delay or loss, as the bound does."""
+    if float(np.linalg.eigvalsh(m)[0]) <= 0:
+        return None  # a robot the leader cannot reach: no convergence at all
+    slopes = tail_slopes(kind, alpha, beta, m, h, scheme)
+    if slopes is None:
+        return None
+    root = np.sqrt(h * slopes)
+    eig = np.linalg.eigvalsh(root[:, None] * m * root[None, :])  # the spectrum of h S M (similar, symmetric)
+    rho = float(np.max(np.abs(1.0 - eig)))
+    if rho >= 1.0:
+        return None
+    if rho == 0.0:
+        return math.inf
+    return -math.log(rho) / h
+
+
+def decade_time(rate: float | None) -> float | None:
+    """Seconds per decade of disagreement at ``rate`` (1/s): ln 10 / rate."""
+    if rate is None:
+        return None
+    return 0.0 if math.isinf(rate) else math.log(10.0) / rate

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -51,17 +52,19 @@ def steady_window(ticks: int, fraction: float) -> slice:
 
 
 def total_variation_per_s(signal: np.ndarray, dt: float) -> np.ndarray:
-    """Sum |x_{k+1} - x_k| over the samples, divided by their duration; per column."""
+    """Sum |x_{k+1} - x_k| over the samples, divided by their duration; per column (NaN with
+    fewer than two samples: no variation can be measured)."""
     if signal.shape[0] < 2:
-        return np.zeros(signal.shape[1:])
+        return np.full(signal.shape[1:], np.nan)
     tv: np.ndarray = np.abs(np.diff(signal, axis=0)).sum(axis=0) / ((signal.shape[0] - 1) * dt)
     return tv
 
 
 def high_frequency_share(signal: np.ndarray, fraction_of_nyquist: float = 0.2) -> np.ndarray:
-    """Share of spectral power (mean removed) above fraction x Nyquist, per column (0 if flat or empty)."""
+    """Share of spectral power (mean removed) above fraction x Nyquist, per column (NaN where the
+    column is flat or has fewer than two samples: a share of no power is not a number)."""
     if signal.shape[0] < 2:
-        return np.zeros(signal.shape[1:])
+        return np.full(signal.shape[1:], np.nan)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's inputs give inf or nan, not a warning
         x = signal - signal.mean(axis=0, keepdims=True)
         spec = np.abs(np.fft.rfft(x, axis=0)) ** 2
@@ -69,20 +72,39 @@ def high_frequency_share(signal: np.ndarray, fraction_of_nyquist: float = 0.2) -
         total = spec[1:].sum(axis=0)
         high = spec[freqs > 0.5 * fraction_of_nyquist].sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        share = np.where(total > 0, high / np.where(total > 0, total, 1.0), 0.0)
+        share = np.where(total > 0, high / np.where(total > 0, total, 1.0), np.nan)
     return share
 
 
+def finite_or_none(x: float) -> float | None:
+    """A JSON-safe number: None where the value is not known (NaN) or not finite."""
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def _worst(column: np.ndarray, known: bool) -> float | None:
+    """The largest value of a per-robot metric over the robots that have one (NaN: none), or
+    None when the window is not ``known`` (a NaN or infinite input) or no robot has one."""
+    if not known or column.size == 0 or np.isnan(column).all():
+        return None
+    return finite_or_none(np.nanmax(column))
+
+
 def chattering(applied: np.ndarray, dt: float, fraction: float) -> dict[str, Any]:
-    """TV/s and high-frequency share of v and omega over the steady-state window, worst robot."""
+    """TV/s and high-frequency share of v and omega over the steady-state window, worst robot.
+
+    None where the window cannot give the number: fewer than two ticks (no TV/s), a flat input
+    (no high-frequency share of zero power), a run without ticks (no window)."""
     win = applied[steady_window(applied.shape[0], fraction)]
     tv = total_variation_per_s(win, dt)  # (N, 2)
     hf = high_frequency_share(win)
+    known = bool(np.isfinite(win).all())  # a diverged input makes the worst robot unknown
     return {
-        "tv_per_s": {"v": float(tv[:, 0].max()), "omega": float(tv[:, 1].max())},
-        "tv_per_s_per_robot": {"v": [float(x) for x in tv[:, 0]], "omega": [float(x) for x in tv[:, 1]]},
-        "hf_power_share": {"v": float(hf[:, 0].max()), "omega": float(hf[:, 1].max())},
-        "steady_window_s": [float(win.shape[0] and (applied.shape[0] - win.shape[0]) * dt), float(applied.shape[0] * dt)],
+        "tv_per_s": {"v": _worst(tv[:, 0], known), "omega": _worst(tv[:, 1], known)},
+        "tv_per_s_per_robot": {"v": [finite_or_none(x) for x in tv[:, 0]], "omega": [finite_or_none(x) for x in tv[:, 1]]},
+        "hf_power_share": {"v": _worst(hf[:, 0], known), "omega": _worst(hf[:, 1], known)},
+        "steady_window_s": ([float((applied.shape[0] - win.shape[0]) * dt), float(applied.shape[0] * dt)]
+                            if applied.shape[0] else None),
     }
 
 

@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .delay import delay_links, link_name
-from .gains import bound_settling_time
+from .gains import bound_settling_time, decade_time, sampled_tail_rate
 from .graph import m_matrix, unreachable_from_leader
 from .metrics import (
     chattering,
+    finite_or_none,
     formation_errors,
     min_obstacle_clearance,
     min_pairwise_distance,
@@ -50,7 +51,8 @@ def consensus_disagreement(sc: Scenario, poses0: np.ndarray, leader0: np.ndarray
 
 def theory(sc: Scenario, poses0: np.ndarray, leader0: np.ndarray) -> dict[str, float | None]:
     """The settling-time bound per channel (gains.bound_settling_time), for the base graph
-    (none for a user law)."""
+    (none for a user law): the bound of the continuous-time consensus loop, which a sampled
+    run does not obey (it has a linear tail instead, :func:`sampled_tail`)."""
     if not sc.law.builtin:
         return {"u1": None, "u2": None, "consensus": None}
     m = m_matrix(sc.n, sc.base_edges, sc.base_pins)
@@ -68,20 +70,48 @@ def theory(sc: Scenario, poses0: np.ndarray, leader0: np.ndarray) -> dict[str, f
     return out
 
 
+def sampled_tail(sc: Scenario, leader_omega: np.ndarray) -> dict[str, dict[str, float | None]]:
+    """How fast a sampled run's disagreement shrinks near zero, per channel and for the slower
+    one: ``{rate_per_s, decade_s}`` (gains.sampled_tail_rate on the base graph at the
+    scenario's dt and discretisation; None for a user law or where there is no linear tail).
+
+    In the chained formation the u2 channel also carries xi3, which no input drives: it decays
+    like exp(-k0 |omega0| t), so that channel's tail is the slower of the two rates
+    (``leader_omega``: the leader's turning rate over the run; its smallest magnitude counts).
+    """
+    none: dict[str, float | None] = {"rate_per_s": None, "decade_s": None}
+    if not sc.law.builtin:
+        return {"u1": dict(none), "u2": dict(none), "consensus": dict(none)}
+    m = m_matrix(sc.n, sc.base_edges, sc.base_pins)
+    rates: dict[str, float | None] = {}
+    for ch, (alpha, beta) in (("u1", sc.law.u1), ("u2", sc.law.u2)):
+        rates[ch] = sampled_tail_rate(sc.law.kind, alpha, beta, m, sc.dt, sc.law.discretisation)
+    if sc.formation.kind == "chained" and rates["u2"] is not None:
+        turning = np.abs(leader_omega[np.isfinite(leader_omega)])
+        xi3 = sc.formation.k0 * float(turning.min()) if turning.size else None
+        rates["u2"] = None if xi3 is None or xi3 <= 0 else min(rates["u2"], xi3)
+    known = [r for r in rates.values() if r is not None]
+    rates["consensus"] = min(known) if len(known) == 2 else None
+    return {ch: {"rate_per_s": None if r is None or math.isinf(r) else r, "decade_s": decade_time(r)} for ch, r in rates.items()}
+
+
 def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) runs of True in a 1-D bool array."""
-    runs = []
-    k = 0
-    n = mask.size
-    while k < n:
-        if mask[k]:
-            s = k
-            while k < n and mask[k]:
-                k += 1
-            runs.append((s, k))
-        else:
-            k += 1
-    return runs
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return [(int(a), int(b)) for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0])]
+
+
+RUNS_KEPT = 100  # a summary lists at most this many runs of each kind (the totals count them all)
+
+
+def tick_runs(mask: np.ndarray) -> dict[str, Any]:
+    """A (ticks, n) bool array as runs of consecutive ticks per robot, robot by robot:
+    ``{"count": total True, "runs": [{robot, from_tick, to_tick, count}], "runs_total": R}``
+    with ``to_tick`` exclusive (as ``unreachable`` and ``outages``) and at most RUNS_KEPT runs
+    listed, so that the summary's size grows with the number of faults, not their length."""
+    runs = [{"robot": r + 1, "from_tick": a, "to_tick": b, "count": b - a}
+            for r in range(mask.shape[1]) for a, b in _intervals(mask[:, r])]
+    return {"count": int(mask.sum()), "runs": runs[:RUNS_KEPT], "runs_total": len(runs)}
 
 
 def _planned_unreachable(sc: Scenario, trace: Trace) -> list[dict[str, Any]]:
@@ -166,8 +196,7 @@ def build_summary(sc: Scenario, trace: Trace, *, engine: str) -> dict[str, Any]:
     tol = sc.analysis.settle_tol
     ts = settling_time(err, sc.dt, tol)
     chat = chattering(trace.applied, sc.dt, sc.analysis.steady_fraction)
-    missed = np.argwhere(np.isnan(trace.commanded[:, :, 0]))
-    missed_list = [{"robot": int(i) + 1, "tick": int(k)} for k, i in missed]
+    missed = tick_runs(np.isnan(trace.commanded[:, :, 0]))
     edges = sc.edge_list
     seg_of_tick = None
     dropped: dict[str, int] = {}
@@ -191,8 +220,8 @@ def build_summary(sc: Scenario, trace: Trace, *, engine: str) -> dict[str, Any]:
     final_err = err[-1]
     for r in range(sc.n):
         rid = r + 1
-        conv = bool(final_err[r] < tol)
-        entry: dict[str, Any] = {"robot": rid, "final_error": _finite(final_err[r]), "converged": conv}
+        final = finite_or_none(final_err[r])
+        entry: dict[str, Any] = {"robot": rid, "final_error": final, "converged": None if final is None else final < tol}
         open_iv = [u for u in unreachable if u["robot"] == rid and u["to_tick"] == trace.ticks]
         if open_iv:
             entry["note"] = f"unreachable from leader since t = {open_iv[0]['from_s']:g} s"
@@ -220,24 +249,25 @@ def build_summary(sc: Scenario, trace: Trace, *, engine: str) -> dict[str, Any]:
         **({"law_entry": sc.law.user.entry} if sc.law.user is not None else {}),
         "formation": sc.formation.kind,
         "feedforward": sc.feedforward,
-        "final_formation_error": _finite(final_err.max()) if final_err.size else None,
+        "final_formation_error": finite_or_none(final_err.max()) if final_err.size else None,
         "settle_tol": tol,
         "settling_time": ts,
         "settling_bound": th,
+        "sampled_tail": sampled_tail(sc, trace.leader[:, 4]),
         "tv_per_s": chat["tv_per_s"],
         "tv_per_s_per_robot": chat["tv_per_s_per_robot"],
         "hf_power_share": chat["hf_power_share"],
         "steady_window_s": chat["steady_window_s"],
         **peaks(trace.applied),
-        "no_slip_residual": no_slip_residual(trace.poses, sc.dt) if trace.ticks else 0.0,
-        "final_poses": [[_finite(c) for c in p] for p in trace.poses[-1]],
+        "no_slip_residual": finite_or_none(no_slip_residual(trace.poses, sc.dt)) if trace.ticks else None,
+        "final_poses": [[finite_or_none(c) for c in p] for p in trace.poses[-1]],
         "per_robot": per_robot,
-        "missed_controls": {"count": len(missed_list), "ticks": missed_list},
+        "missed_controls": missed,
         "topology_changes": [{"tick": e["k"], "t": e["k"] * sc.dt, "segment": e["segment"], "edges": e["edges_up"], "pinned": e["pins_up"]} for e in changes],
         "dropped_links": dropped,
         "unreachable": unreachable,
         "connectivity": connectivity_report(sc.topology, sc.n, sc.duration),
-        "clipped_s": [float(x) for x in clipped],
+        "clipped_s": [float(x) for x in clipped] if trace.ticks else [None] * sc.n,
         "min_robot_distance": min_pairwise_distance(trace.poses),
         "min_obstacle_clearance": min_obstacle_clearance(trace.poses, sc.obstacles),
         "faults": faults,
@@ -270,12 +300,6 @@ def delay_statistics(sc: Scenario, trace: Trace) -> dict[str, Any]:
             "min_ticks": int(col.min()), "max_ticks": int(col.max()), "mean_s": float(col.mean()) * sc.dt,
         }
     return out
-
-
-def _finite(x: float) -> float | None:
-    """A JSON-safe number: None where nothing is known (a run that never started)."""
-    v = float(x)
-    return v if np.isfinite(v) else None
 
 
 def strip_wall(summary: dict[str, Any]) -> dict[str, Any]:

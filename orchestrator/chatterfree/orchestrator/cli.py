@@ -411,7 +411,7 @@ def print_result(out: Path, s: dict[str, Any], code: int, ticks: int) -> None:
         ts = s.get("settling_time")
         tps = s.get("ticks_per_s")
         print(f"{s['scenario']} (cosim, {len(procs)} processes): final formation error {s['final_formation_error']:.3g} m, "
-              f"settling time {'never' if ts is None else f'{ts:.2f} s'}, TV/s v {s['tv_per_s']['v']:.3g}, "
+              f"settling time {'never' if ts is None else f'{ts:.2f} s'}, TV/s v {'?' if (tv := s['tv_per_s']['v']) is None else f'{tv:.3g}'}, "
               f"{'?' if tps is None else f'{tps:.0f}'} ticks/s, missed controls {s['missed_controls']['count']}")
     for warning in s.get("warnings") or []:
         print(f"warning: {warning}")

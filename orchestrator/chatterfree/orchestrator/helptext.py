@@ -29,7 +29,10 @@ COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "show": ("Print a scenario as TOML: the place to start your own (every key is documented in the README).",
              ("chatterfree show paper > mine.toml", "chatterfree show paper-limits")),
     "gains": ("The spectrum of M, the paper's gain conditions (eqs. 23-25) and predicted settling times, and who the "
-              "leader cannot reach in each graph of the scenario.",
+              "leader cannot reach in each graph of the scenario. Eq. 23 and the bound (summary.json settling_bound) are "
+              "of the continuous-time consensus loop; a sampled run converges linearly near zero instead, and its "
+              "'sampled tail' (summary.json sampled_tail) is the time each decade of disagreement takes there, at the "
+              "scenario's dt and discretisation (docs/paper.md, \"Gains and settling time\").",
               ("chatterfree gains paper", "chatterfree gains partition --settle 10 --json")),
     "summarize": ("Recompute summary.json from a co-simulation's MCAP log alone (the recorder computes the same).",
                   ("chatterfree summarize runs/paper/run.mcap", "chatterfree summarize runs/paper/run.mcap --out again.json")),

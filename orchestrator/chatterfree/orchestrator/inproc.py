@@ -84,7 +84,7 @@ def run_inproc_cli(sc: Scenario, out: Path, *, figures: bool = True, quiet: bool
     tps = summary["ticks_per_s"]
     err = summary["final_formation_error"]
     print(f"{summary['scenario']} ({engine}): final formation error {'?' if err is None else f'{err:.3g}'} m, "
-          f"settling time {'never' if ts is None else f'{ts:.2f} s'}, TV/s v {summary['tv_per_s']['v']:.3g}, "
+          f"settling time {'never' if ts is None else f'{ts:.2f} s'}, TV/s v {'?' if (tv := summary['tv_per_s']['v']) is None else f'{tv:.3g}'}, "
           f"{'?' if tps is None else f'{tps:.0f}'} ticks/s")
     for warning in summary["warnings"]:
         print(f"warning: {warning}")

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from chatterfree.consensus.summary import build_summary
-from chatterfree.recorder.runlog import load_run, summarize
+from chatterfree.recorder.runlog import load_ticks, summarize
 from chatterfree.runtime.files import write_json
 
 
@@ -30,7 +30,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if not args.save:
         spawnable_viewer()  # no viewer binary or no display: say so before loading the log
-    run = load_run(args.log)
+    run = load_ticks(args.log)
     sc, trace = run.scenario, run.trace
     if run.log.recovered:
         print(f"{args.log}: truncated log ({run.log.error}); recovered {trace.ticks} complete ticks")
@@ -43,7 +43,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from chatterfree.drawing.figures import write_run_figures
 
-    run = load_run(args.log)
+    run = load_ticks(args.log)
     out = Path(args.out) if args.out else Path(args.log).resolve().parent
     out.mkdir(parents=True, exist_ok=True)
     s = build_summary(run.scenario, run.trace, engine="cosim")

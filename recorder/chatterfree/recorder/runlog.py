@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from chatterfree.consensus.scenario import Scenario, ScenarioError, origin_search, parse_scenario
-from chatterfree.consensus.summary import build_summary
+from chatterfree.consensus.summary import RUNS_KEPT, build_summary
 from chatterfree.consensus.trace import Trace
 from chatterfree.runtime.exits import UsageError
 from chatterfree.runtime.rejections import Rejections
@@ -23,7 +23,8 @@ from chatterfree.transport import keys, wire
 from .mcapfile import META_CHATTERFREE, RunLog, read_run_log
 from .tracebuild import TraceBuilder
 
-__all__ = ["LoadedRun", "load_run", "prefill", "segments", "summarize", "run_outcome", "run_summary", "degraded"]
+__all__ = ["LoadedRun", "load_run", "load_ticks", "no_tick_reason", "prefill", "segments", "summarize", "run_outcome", "run_summary",
+           "degraded"]
 
 _TAKEN = {"clock", "applied", "event", "done", "report"}
 
@@ -37,6 +38,8 @@ class LoadedRun:
     rejected: Rejections
     segments: list[Path] = field(default_factory=list)
     first_tick: int = 0  # the tick the last segment started at (a resumed run's)
+    world_messages: int = 0  # messages of the world (and reports) in the files, valid or not
+    cut: str | None = None  # why reading a segment stopped early (a file cut short), else None
 
 
 def segments(path: str | Path) -> list[Path]:
@@ -105,7 +108,38 @@ def load_run(path: str | Path) -> LoadedRun:
     builder = TraceBuilder(sc, capacity=clocks + 1)
     rejected = Rejections()
     feed(builder, logs, [*starts[1:], None], rejected)
-    return LoadedRun(sc, builder.finish(), builder, logs[-1], rejected, paths, starts[-1])
+    world = sum(1 for rl in logs for topic, _t, _p in rl.wire if (spec := keys.spec_of(topic)) is not None and spec.kind in _TAKEN)
+    cut = next((f"{p.name}: {rl.error}" if len(logs) > 1 else rl.error for p, rl in zip(paths, logs) if rl.recovered and rl.error), None)
+    return LoadedRun(sc, builder.finish(), builder, logs[-1], rejected, paths, starts[-1], world, cut)
+
+
+def no_tick_reason(run: LoadedRun) -> str | None:
+    """Why a loaded log gives no tick (None if it gives one): the file is cut before any
+    message of the world, it holds none, every one is malformed, or tick 0 is incomplete."""
+    if run.trace.ticks > 0:
+        return None
+    read, cut = run.world_messages, run.cut
+    if read == 0:
+        if cut is not None:
+            return f"the file is cut short before any message of the world: {cut}"
+        return "the log holds its scenario but no message of the world"
+    b = run.builder
+    valid_clocks, valid_applied = int(b.clock_seen.sum()), int(b.applied_seen.sum())
+    if valid_clocks == 0 and valid_applied == 0 and run.rejected:
+        why = ", ".join(f"{reason} {count}" for reason, count in sorted(run.rejected.items()))
+        return f"no valid clock or applied message among the {read} messages of the world; refused: {why}"
+    return (f"tick 0 is incomplete ({valid_clocks} clock and {valid_applied} applied messages valid; a tick needs its "
+            "clock, its applied and the next clock)" + (f"; the file is cut short: {cut}" if cut else ""))
+
+
+def load_ticks(path: str | Path) -> LoadedRun:
+    """:func:`load_run` for a command that needs at least one tick: UsageError
+    ``PATH: no tick could be read (why)`` for a log that gives none."""
+    run = load_run(path)
+    why = no_tick_reason(run)
+    if why is not None:
+        raise UsageError(f"{path}: no tick could be read ({why})")
+    return run
 
 
 def feed(builder: TraceBuilder, logs: list[RunLog], untils: list[int | None], rejected: Rejections) -> None:
@@ -148,8 +182,22 @@ def run_outcome(sc: Scenario, trace: Trace, builder: TraceBuilder, first_tick: i
     from chatterfree.consensus.trace import trajectory_sha256
 
     matches = bool(done is not None and done.k == trace.ticks and done.sha256 == trajectory_sha256(trace.poses[first_tick:]))
+    missing = builder.progress().missing
     return {"completed": completed, "end_reason": reason, "log_matches_world": matches,
-            "stopped_at_tick": trace.ticks, "ticks_planned": sc.ticks, "missing_ticks": builder.progress().missing[:100]}
+            "stopped_at_tick": trace.ticks, "ticks_planned": sc.ticks, "missing_ticks": spans(missing)[:RUNS_KEPT],
+            "missing_tick_count": len(missing)}
+
+
+def spans(ticks: list[int]) -> list[dict[str, int]]:
+    """Ascending ticks as runs of consecutive ones: [{from_tick, to_tick, count}], to_tick exclusive."""
+    out: list[dict[str, int]] = []
+    for k in ticks:
+        if out and out[-1]["to_tick"] == k:
+            out[-1]["to_tick"] = k + 1
+            out[-1]["count"] += 1
+        else:
+            out.append({"from_tick": k, "to_tick": k + 1, "count": 1})
+    return out
 
 
 def run_summary(sc: Scenario, trace: Trace, builder: TraceBuilder, *, no_done: str = "no_done_message",
@@ -193,6 +241,7 @@ def degraded(summary: dict[str, Any]) -> bool:
 
 
 def summarize(path: str | Path) -> dict[str, object]:
-    """summary.json recomputed from the log alone (the live recorder computes the same)."""
-    run = load_run(path)
+    """summary.json recomputed from the log alone (the live recorder computes the same);
+    UsageError for a log that gives no tick (:func:`load_ticks`)."""
+    run = load_ticks(path)
     return run_summary(run.scenario, run.trace, run.builder, first_tick=run.first_tick)
