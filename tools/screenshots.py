@@ -7,7 +7,7 @@
    while the run goes on.
 
 The viewer is Rerun's own binary, ``rerun --headless --renderer vulkan`` (software Vulkan, e.g.
-Debian's mesa-vulkan-drivers), driven by ``rerun.experimental.ViewerClient``. Every wait has a
+Debian's mesa-vulkan-drivers), driven by ``rerun.Viewer``. Every wait has a
 deadline; the viewers are stopped by pid.
 
     python tools/screenshots.py [--out docs/img] [--work runs/screenshots] [--size 1600x900]
@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import psutil
-from rerun.experimental import ViewerClient
+from rerun import Viewer
 
 BIN = Path(sys.executable).parent
 CLI = [str(BIN / "chatterfree")]
@@ -52,7 +52,7 @@ class HeadlessViewer:
         end = time.monotonic() + 60.0
         while True:
             try:
-                self.client = ViewerClient.connect(self.url)
+                self.client = Viewer.connect(self.url)
                 self.client.get_state()
                 return
             except Exception:
@@ -101,7 +101,7 @@ def run(args: list[str], timeout: float) -> None:
     subprocess.run(CLI + args, check=True, timeout=timeout, stdin=subprocess.DEVNULL)
 
 
-def latest_sim_time(client: ViewerClient) -> float:
+def latest_sim_time(client: Viewer) -> float:
     """The newest sim time [s] the viewer holds on ``sim_time`` (0 if none yet)."""
     best = 0.0
     for rec in client.get_state().recordings:
