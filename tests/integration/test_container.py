@@ -79,4 +79,21 @@ def _build_and_run(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     got = json.loads((out / "summary.json").read_text())
-    assert got["engine"] == "inproc" and got["trajectory_sha256"] == inproc("paper", tmp_path / "host")["trajectory_sha256"]
+    reference = inproc("paper", tmp_path / "host")["trajectory_sha256"]
+    assert got["engine"] == "inproc" and got["trajectory_sha256"] == reference
+    # every role in the image: the co-simulation starts the router, world, leader, followers and
+    # recorder as processes of their own, and the recorder draws the figures
+    res = subprocess.run(["podman", "run", "--rm", *RUN_FLAGS, "--network", "host", "-v", f"{out}:/out", IMAGE,
+                          "run", "paper", "--out", "/out/cosim", "--quiet", "--startup-timeout", "120"],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout + res.stderr
+    cosim = json.loads((out / "cosim" / "summary.json").read_text())
+    assert cosim["completed"] and cosim["trajectory_sha256"] == reference
+    assert {p["role"] for p in cosim["processes"]} == {"world", "leader", "follower", "record"}
+    assert all(p["exit_code"] == 0 for p in cosim["processes"]) and (out / "cosim" / "formation.png").is_file()
+    # the viewer is left out of the image: one line, exit 2
+    res = subprocess.run(["podman", "run", "--rm", *RUN_FLAGS, "-v", f"{out}:/out", IMAGE, "replay", "/out/cosim/run.mcap",
+                          "--save", "/out/x.rrd"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [
+        "chatterfree replay: error: this needs rerun-sdk, which is not installed here (the container image leaves it out): "
+        "pip install rerun-sdk"], res.stderr

@@ -243,6 +243,17 @@ def main(argv: list[str] | None = None) -> int:
         return exits.INTERRUPTED
     except BrokenPipeError:
         return exits.OK
+    except ModuleNotFoundError as exc:
+        missing = (exc.name or "").split(".")[0]
+        if missing not in OPTIONAL:
+            raise
+        sys.stderr.write(f"chatterfree {args.command}: error: this needs {OPTIONAL[missing]}, which is not installed here "
+                         f"(the container image leaves it out): pip install {OPTIONAL[missing]}\n")
+        return exits.BAD_INPUT
+
+
+# packages some commands need and an environment may leave out (the container image does)
+OPTIONAL = {"rerun": "rerun-sdk", "pyarrow": "pyarrow"}
 
 
 def _dispatch(args: argparse.Namespace) -> int:
