@@ -23,6 +23,7 @@ COPY runtime ./runtime
 COPY world ./world
 COPY agents ./agents
 COPY recorder ./recorder
+COPY ros2 ./ros2
 COPY drawing ./drawing
 COPY orchestrator ./orchestrator
 COPY api ./api

@@ -21,7 +21,7 @@ import pytest
 import chatterfree
 
 ROOT = Path(__file__).resolve().parents[2]
-PORTIONS = ("consensus", "transport", "runtime", "world", "agents", "recorder", "drawing", "orchestrator", "api")
+PORTIONS = ("consensus", "transport", "runtime", "world", "agents", "recorder", "ros2", "drawing", "orchestrator", "api")
 
 
 def all_modules() -> list[str]:

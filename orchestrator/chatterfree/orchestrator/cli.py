@@ -69,7 +69,7 @@ def realtime_settings(args: argparse.Namespace) -> dict[str, float | int] | None
     return out
 
 
-ROLE_COMMANDS = ("world", "leader", "follower", "record")
+ROLE_COMMANDS = ("world", "leader", "follower", "record", "ros2")
 
 
 class _VersionAction(argparse.Action):
@@ -91,6 +91,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     ap = _Parser(prog="chatterfree", description="Distributed, chatter-free formation control of unicycle robots, co-simulated over Zenoh.")
     ap.add_argument("--version", action=_VersionAction)
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    if only == "ros2":  # a child of `chatterfree run --ros2`: it must subscribe before the run ends
+        from .ros2cli import add_ros2_parsers
+
+        add_ros2_parsers(sub, _add_transport, rosbag=False)
+        return ap
     if only in ROLE_COMMANDS:
         _add_role_parsers(sub, only)
         return ap
@@ -119,6 +124,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     from .view.cliargs import add_run_view_flags, add_view_options, add_view_parser
 
     add_run_view_flags(p)
+    from .ros2cli import add_ros2_parsers, add_run_ros2_flags
+
+    add_run_ros2_flags(p)
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     p = sub.add_parser("show", help="print a scenario as TOML")
@@ -160,6 +168,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     add_sweep_parser(sub)
     add_deploy_parsers(sub)  # serve, compose
     add_view_parser(sub, _add_transport)
+    add_ros2_parsers(sub, _add_transport)
     _add_role_parsers(sub, None)
     from .helptext import describe
 
@@ -293,6 +302,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from .view.cliargs import cmd_view
 
         return cmd_view(args)
+    if cmd in ("ros2", "rosbag"):
+        from . import ros2cli
+
+        return ros2cli.cmd_ros2(args) if cmd == "ros2" else ros2cli.cmd_rosbag(args)
     from .launch.compose import dispatch_deploy
 
     code = dispatch_deploy(args)
@@ -365,10 +378,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from chatterfree.consensus.scenario import load_scenario
     from chatterfree.runtime.files import prepare_out_dir
 
+    from .ros2cli import run_ros2_argv
     from .view.cliargs import run_viewer_argv
 
     sc = load_scenario(args.scenario)
     viewer = run_viewer_argv(args)
+    ros2 = run_ros2_argv(args)
     realtime = realtime_settings(args)
     if realtime is not None and args.engine != "cosim":
         raise UsageError(f"--realtime runs the co-simulation; the {args.engine} engine has no wall clock")
@@ -397,7 +412,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     with TickProgress(sc.ticks, enabled=show) as bar:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
-                                  mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer,
+                                  mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
                                   secure=args.secure, insecure=args.insecure, realtime=realtime,
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)

@@ -70,6 +70,15 @@ COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
              "and done that never makes the lockstep wait.",
              ("chatterfree view --run demo --connect tcp/127.0.0.1:7447",
               "chatterfree view --run demo --connect tcp/127.0.0.1:7447 --foxglove 8765 --no-rerun")),
+    "ros2": ("Mirror a running swarm on a ROS 2 graph without ROS: /robot{i}/odom, /tf, /clock and /leader/odom with "
+             "rmw_zenoh's keys, liveliness tokens and attachments (or zenoh-plugin-ros2dds's keys), so `ros2 topic list`, "
+             "`ros2 topic echo` and rviz2 on rmw_zenoh see the run (docs/ros2.md). Read-only: it never makes the lockstep "
+             "wait, and publishes nothing that moves a robot unless --publish-cmd-vel.",
+             ("chatterfree ros2 --run demo --connect tcp/127.0.0.1:7447",
+              "chatterfree ros2 --run demo --connect tcp/127.0.0.1:7447 --domain 3 --namespace 'fleet/r{i}' --distro kilted")),
+    "rosbag": ("Write a rosbag2 bag (metadata.yaml and MCAP storage with cdr messages) of a run log: /robot{i}/odom, "
+               "/robot{i}/cmd_vel, /tf, /clock and /leader/odom of every tick, for `ros2 bag play`, Foxglove and rosbags.",
+               ("chatterfree rosbag runs/paper/run.mcap --out runs/paper/bag",)),
     "world": ("Run the world of a co-simulation on its own: the lockstep tick master that integrates every robot "
               "(`chatterfree run` and `compose` start it for you).",
               ("chatterfree world --run demo --listen tcp/127.0.0.1:7447",)),

@@ -68,12 +68,13 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
          startup_timeout: float = DEFAULT_STARTUP_TIMEOUT, deadline: float | None = None, zenoh_config: str | None = None,
          figures: bool = True, mcap: bool = True, serve_extra: tuple[str, ...] = (),
          viewer: tuple[str, ...] | None = None, secure: str | None = None, insecure: bool = False,
-         realtime: dict[str, float | int] | None = None) -> list[Service]:
+         realtime: dict[str, float | int] | None = None, ros2: tuple[str, ...] | None = None) -> list[Service]:
     """Every process of a run of ``n`` followers; ``scenario`` is what ``serve`` loads.
 
     ``viewer``: the flags of a live viewer (``chatterfree view``), or None for no viewer;
     ``secure``: the root of the run's credentials as the processes see it; ``realtime``:
-    ``{"speed": X[, "max_missed": N]}`` for a world that ticks on the wall clock, or None.
+    ``{"speed": X[, "max_missed": N]}`` for a world that ticks on the wall clock, or None;
+    ``ros2``: the flags of a ROS 2 bridge (``chatterfree ros2``), or None for none.
     """
     if router not in ("serve", "world"):
         raise ValueError(f"router must be 'serve' or 'world', got {router!r}")
@@ -109,6 +110,8 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
     services += [Service(f"follower-{i}", "follower", i, ("follower", *common, "--id", str(i))) for i in range(1, n + 1)]
     if viewer is not None:
         services.append(Service("viewer", "viewer", 0, ("view", *common, *viewer)))
+    if ros2 is not None:
+        services.append(Service("ros2", "ros2", 0, ("ros2", *common, *ros2)))
     if secure is not None:
         root = secure.rstrip("/")
         services = [Service(s.name, s.role, s.id, (*s.argv, "--secure", f"{root}/{s.cn}")) for s in services]
