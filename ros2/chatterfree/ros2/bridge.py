@@ -12,7 +12,10 @@ up gets every tick; one that falls behind loses the oldest, which are counted as
 bridge that joins late first gets the ticks the world still keeps in its cache. Tick k is
 published once its clock (the poses p_k) and its applied (the twist u_k) are both there; the
 run's final poses (tick K, from ``done``) are always published. It declares no token of the
-run and puts nothing on the run's keys, so the world neither waits for it nor misses it.
+run and puts nothing on the run's keys, so the world neither waits for it nor misses it. Its
+ROS 2 publishers use BLOCK congestion control: a ROS 2 subscriber that keeps up gets every
+tick, and one that cannot slows this bridge down (whose ring then drops old ticks, counted),
+never the world.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ __all__ = ["BridgeConfig", "BridgeStats", "Bridge", "RosOut", "NodeOut", "RING",
 
 #: samples a ring channel keeps: 10 s of a 10 ms tick, what the world's cache holds at least
 RING = 1000
+LINGER_S = 0.5  # the session stays open this long after the last tick: what is queued still goes out
 DONE_GRACE_S = 1.0  # how long the final poses wait for ticks still queued behind the done
 
 
@@ -255,7 +259,7 @@ class NodeOut:
 
         cfg = self.cfg
         self.node = RosNode(self.link.session, name=node_name(cfg.run), domain=cfg.domain, distro=cfg.distro, format=cfg.format)
-        self.pubs = {t.name: self.node.publisher(t) for t in self.topics}
+        self.pubs = {t.name: self.node.publisher(t, block=True) for t in self.topics}
 
     def publish(self, topic: Topic, payload: bytes) -> None:
         self.pubs[topic.name].put(payload)
@@ -284,7 +288,7 @@ def main(cfg: RoleConfig) -> int:
         return bridge
 
     try:
-        return run_process(cfg, build, announce=False)
+        return run_process(cfg, build, announce=False, linger_s=LINGER_S)
     finally:
         for b in bridges:
             print(b.stats.line(b.rejected.as_dict()), flush=True)

@@ -3,8 +3,9 @@
 In the ``rmw_zenoh`` format the node declares its ``NN`` token, every publisher its ``MP``
 token and every subscriber its ``MS`` token (:mod:`.rmw`), and each put carries the 33-byte
 attachment with the publisher's own sequence number (1, 2, ...), the wall-clock time and the
-publisher's GID. As rmw_zenoh does for keep-last publishers, puts use DROP congestion control:
-a ROS 2 subscriber that does not keep up loses samples and never blocks this process. In the
+publisher's GID. As rmw_zenoh does for keep-last publishers, puts use DROP congestion control
+unless asked to BLOCK: a ROS 2 subscriber that does not keep up then loses samples and never
+blocks this process. In the
 ``ros2dds`` format (zenoh-plugin-ros2dds) keys are the topic names alone, there are no tokens
 and no attachment.
 
@@ -38,13 +39,13 @@ T = TypeVar("T")
 class RosPublisher:
     """One topic's publisher: :meth:`put` a CDR payload."""
 
-    def __init__(self, session: zenoh.Session, key: str, entity: EntityInfo | None, reliable: bool) -> None:
+    def __init__(self, session: zenoh.Session, key: str, entity: EntityInfo | None, reliable: bool, block: bool = False) -> None:
         self.key = key
         self.entity = entity
         self.gid = entity.gid() if entity is not None else b""
         self.sequence = 0
         self.pub = session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.DROP,
+            key, congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT)
         self.token = session.liveliness().declare_token(entity.token()) if entity is not None else None
 
@@ -203,9 +204,11 @@ class RosNode:
             return bridge_key(topic)
         return EntityInfo(self.info, 0, "MP", topic, type_name(msgtype), type_hash(msgtype, self.distro)).key()
 
-    def publisher(self, topic: Topic) -> RosPublisher:
+    def publisher(self, topic: Topic, *, block: bool = False) -> RosPublisher:
+        """``block``: BLOCK congestion control, so that a subscriber that keeps up gets every sample
+        and one that does not slows this publisher down (default DROP, as rmw_zenoh's keep-last)."""
         entity = self._entity("MP", topic.name, topic.msgtype, topic.qos)
-        pub = RosPublisher(self.session, self.key(topic.name, topic.msgtype), entity, reliable=topic.qos.reliability != 2)
+        pub = RosPublisher(self.session, self.key(topic.name, topic.msgtype), entity, reliable=topic.qos.reliability != 2, block=block)
         self._entities.append(pub)
         return pub
 
