@@ -10,6 +10,7 @@ a second, shorter one covers ``chatterfree run --ros2`` with its options.
 from __future__ import annotations
 
 import collections
+import json
 import math
 import subprocess
 import time
@@ -253,3 +254,57 @@ def test_run_with_ros2_mirrors_with_its_options(tmp_path):
     summary = run.summary()
     assert {(p["role"], p["exit_code"]) for p in summary["processes"]} >= {("ros2", 0)}
     assert np.isfinite(summary["final_formation_error"])
+
+
+def test_a_secure_run_lets_the_bridge_publish_ros2_keys_and_nothing_of_the_run(tmp_path):
+    """With --secure credentials, the router's rules let the ros2 identity use the ROS 2 keys (a ROS 2
+    system joins with the same credentials) and drop whatever it puts on the run's keys."""
+    from chatterfree.orchestrator.launch.plan import plan
+    from chatterfree.transport import keys
+    from chatterfree.transport.session import SecureIdentity
+    from support.secure import Swarm, client, credentials, tls_endpoint
+
+    scenario = write_short_scenario(tmp_path / "paper.toml", duration=2.0)
+    run, ep = "sec-ros2", tls_endpoint()
+    creds = credentials(tmp_path / "creds", run, N)
+    services = plan(str(scenario), N, run=run, connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=120, figures=False,
+                    secure=str(creds), ros2=())
+    swarm = Swarm(tmp_path)
+    links = []
+    ros = None
+    try:
+        swarm.start(services[0])  # serve: the router
+        watcher = client(ep, run, creds / "viewer", open_timeout=60)
+        links.append(watcher)
+        seen: list[bytes] = []
+        watcher.session.declare_subscriber(keys.all_keys(run), lambda s: seen.append(s.payload.to_bytes()))
+        ros = open_session(mode="client", connect=[ep], secure=SecureIdentity.from_dir(creds / "ros2"), open_timeout=30)
+        ros_seen = collections.Counter()
+        ros_sub = ros.declare_subscriber("0/**", lambda s: ros_seen.update([str(s.key_expr)]))
+        forger = client(ep, run, creds / "ros2")
+        links.append(forger)
+        marker = b"forged-by-ros2"
+        for topic in ("clock", "applied", "done", "control/1", "inject", "report/ros2/0"):
+            forger.put(f"{keys.prefix(run)}/{topic}", marker)
+        for svc in services[1:]:
+            swarm.start(svc)
+        codes = swarm.wait(300)
+        time.sleep(0.5)
+        for topic in ("clock", "inject"):
+            forger.put(f"{keys.prefix(run)}/{topic}", marker)
+        ros_sub.undeclare()
+    finally:
+        swarm.kill()
+        for link in links:
+            link.close()
+        if ros is not None:
+            ros.close()
+    logs = swarm.logs()
+    assert all(c == 0 for c in codes.values()), (codes, logs)
+    assert "final pose published" in logs["ros2"], logs["ros2"]
+    for i in range(1, N + 1):
+        assert ros_seen[key_of(f"/robot{i}/odom", ODOMETRY)] > 0, ros_seen
+    assert ros_seen[key_of("/clock", CLOCK)] > 0
+    assert seen and not any(p.startswith(marker) for p in seen), "the router must drop the ros2 identity's puts on the run's keys"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["completed"] and summary["intrusions"] == []

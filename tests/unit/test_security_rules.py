@@ -114,7 +114,7 @@ def test_certificates_name_each_instance_and_chain_to_the_run_ca(tmp_path):
     ca = x509.load_pem_x509_certificate((creds.root / "ca.pem").read_bytes())
     assert not list(creds.root.glob("*key*"))  # the CA's private key is not kept
     cns = sorted(p.name for p in creds.root.iterdir() if p.is_dir())
-    assert cns == sorted(["orchestrator", "record", "world", "leader", "follower-1", "follower-2", "operator", "viewer"])
+    assert cns == sorted(["orchestrator", "record", "world", "leader", "follower-1", "follower-2", "operator", "viewer", "ros2"])
     for cn in cns:
         cert = x509.load_pem_x509_certificate((creds.dir(cn) / "cert.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn

@@ -22,8 +22,9 @@ _RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _ROLE = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _ZID = re.compile(r"[0-9a-f]{1,32}")
 
-#: Every role a process of a run can play. ``operator`` sends injections, ``viewer`` only reads.
-ROLES = ("world", "leader", "follower", "record", "orchestrator", "operator", "viewer")
+#: Every role a process of a run can play. ``operator`` sends injections, ``viewer`` only reads,
+#: ``ros2`` (the ROS 2 bridge) reads the world's per-tick keys and publishes on ROS 2 keys only.
+ROLES = ("world", "leader", "follower", "record", "orchestrator", "operator", "viewer", "ros2")
 
 #: The roles that run as role processes (:func:`chatterfree.runtime.process.run_process`): each
 #: declares its own liveliness token and publishes its own report; these are what ``"any"`` means
@@ -35,7 +36,7 @@ PROCESS_ROLES = ("world", "leader", "follower", "record")
 #: the readers subscribe to and query tokens).
 ACCESS = ("sample", "queryable", "token")
 
-_EVERY_READER = ("follower", "leader", "record", "viewer", "orchestrator")
+_EVERY_READER = ("follower", "leader", "record", "viewer", "orchestrator", "ros2")
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class KeySpec:
 KEY_TABLE: tuple[KeySpec, ...] = (
     KeySpec("clock", "clock", "world", _EVERY_READER,
             "tick k: poses, link state, robots alive and the leader's reference in force during tick k"),
-    KeySpec("applied", "applied", "world", ("record", "viewer"), "what the world integrated over tick k"),
+    KeySpec("applied", "applied", "world", ("record", "viewer", "ros2"), "what the world integrated over tick k"),
     KeySpec("event", "event", "world", ("record", "viewer", "orchestrator"), "topology changes, faults, rejoins, intrusions"),
     KeySpec("done", "done", "world", _EVERY_READER, "end of the run"),
     KeySpec("state/{i}", "state", "world", ("viewer",), "pose of robot i (published only while someone listens)"),
@@ -71,9 +72,9 @@ KEY_TABLE: tuple[KeySpec, ...] = (
     KeySpec("leader", "leader", "leader", ("world", "viewer"), "the virtual leader's reference for tick k"),
     KeySpec("inject", "inject", "operator", ("world", "record", "viewer"), "link-fault commands"),
     KeySpec("report/{role}/{id}", "report", "any", ("record", "orchestrator", "viewer"), "each process's end-of-run report"),
-    KeySpec("scenario", "run_config", "orchestrator", ("world", "leader", "follower", "record", "viewer"),
+    KeySpec("scenario", "run_config", "orchestrator", ("world", "leader", "follower", "record", "viewer", "ros2"),
             "queryable: the run's scenario and settings", access="queryable"),
-    KeySpec("alive/{role}/{id}/{zid}", "", "any", ("world", "leader", "follower", "record", "orchestrator", "viewer"),
+    KeySpec("alive/{role}/{id}/{zid}", "", "any", ("world", "leader", "follower", "record", "orchestrator", "viewer", "ros2"),
             "liveliness token of one process (its Zenoh session id last)", access="token"),
 )
 

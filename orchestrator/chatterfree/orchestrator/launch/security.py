@@ -13,13 +13,16 @@
                                     the run's router): mutual TLS plus the access-control rules
 
 with ``<cn>`` one of ``world``, ``leader``, ``record``, ``follower-1`` .. ``follower-N``,
-``orchestrator``, ``operator`` and ``viewer``. Directories are 0700 and files 0600.
+``orchestrator``, ``operator``, ``viewer`` and ``ros2``. Directories are 0700 and files 0600.
 
 The access-control rules (Zenoh's ``access_control``, default deny, subjects matched by the
 certificate's common name) are derived from :data:`chatterfree.transport.keys.KEY_TABLE` by
 :func:`access_control`: each instance may put on the keys its role publishes (a follower on its
 own ``control/i`` only), subscribe to the keys its role reads, declare only its own liveliness
-token, and the orchestrator alone serves the ``scenario`` queryable.
+token, and the orchestrator alone serves the ``scenario`` queryable. The ROS 2 bridge (``ros2``)
+reads the world's per-tick keys and may use the ROS 2 keys of every domain (rmw_zenoh's
+``<domain>/**`` data and ``@ros2_lv/<domain>/**`` tokens), and nothing else of the run: a ROS 2
+system joins a secure run with its credentials.
 
 A process started with ``--secure DIR/<cn>`` uses these files wherever the directory is mounted:
 :func:`chatterfree.transport.session.build_config` resolves them against that directory.
@@ -75,9 +78,21 @@ class Identity:
 
 
 def identities(n: int) -> list[Identity]:
-    """Every identity of a run of ``n`` followers, in the order of the plan, then operator and viewer."""
+    """Every identity of a run of ``n`` followers, in the order of the plan, then operator, viewer and ros2."""
     return ([Identity("orchestrator", 0), Identity("record", 0), Identity("world", 0), Identity("leader", 0)]
-            + [Identity("follower", i) for i in range(1, n + 1)] + [Identity("operator", 0), Identity("viewer", 0)])
+            + [Identity("follower", i) for i in range(1, n + 1)] + [Identity("operator", 0), Identity("viewer", 0), Identity("ros2", 0)])
+
+
+ROS2_DOMAINS = range(0, 233)  # ROS_DOMAIN_ID
+
+
+def ros2_grants() -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
+    """The ROS 2 keys of every domain, both ways: rmw_zenoh's data (``<domain>/**``; a run's keys
+    start with ``chatterfree/``, never with a number) and graph tokens (``@ros2_lv/<domain>/**``)."""
+    data = tuple(f"{d}/**" for d in ROS2_DOMAINS)
+    tokens = tuple(f"@ros2_lv/{d}/**" for d in ROS2_DOMAINS)
+    return [("ingress", ("put", *_SUB_READ), data), ("egress", ("put", *_SUB_READ), data),
+            ("ingress", ("liveliness_token", *_TOKEN_READ), tokens), ("egress", ("liveliness_token", "reply", *_TOKEN_READ), tokens)]
 
 
 # ---------------------------------------------------------------------------- the rules
@@ -149,6 +164,8 @@ def grants(run: str, who: Identity) -> list[tuple[str, tuple[str, ...], tuple[st
         out += [("ingress", ("put",), tuple(samples_put)), ("egress", _SUB_READ, (keys.all_keys(run),))]
     if samples_read:
         out += [("ingress", _SUB_READ, tuple(samples_read)), ("egress", ("put",), tuple(samples_read))]
+    if who.role == "ros2":
+        out += ros2_grants()
     return out
 
 
