@@ -48,6 +48,7 @@ def test_the_example_robot_answers_twists_with_odometry(tmp_path):
     try:
         cmd = node.publisher(Topic("/robot1/cmd_vel", TWIST, Qos(depth=10)))
         odom = node.odometry("/robot1/odom", capacity=1000)
+        node.watch_foreign(Topic("/robot1/odom", ODOMETRY, Qos(depth=10)))  # as a mirror watches its own topics
         first = wait_for("the robot's first odometry", odom.newest)
         assert first.msg.position == (0.0, 0.0, 0.0) and first.age_ns() >= 0
         tokens = {str(r.ok.key_expr) for r in router.liveliness().get(rmw.liveliness_prefix(0), timeout=3.0) if r.ok is not None}
@@ -93,6 +94,7 @@ def test_the_example_robot_answers_twists_with_odometry(tmp_path):
         time.sleep(0.5)
         assert robot.poll() is None, "foreign samples must not stop the robot"
         assert odom.newest().msg.linear[0] == 0.0
+        assert node.foreign["/robot1/odom"] >= len(taken), "another session's samples on a watched topic are counted"
     finally:
         node.close()
         robot.send_signal(signal.SIGTERM)

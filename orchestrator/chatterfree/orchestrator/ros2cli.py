@@ -14,6 +14,8 @@ __all__ = ["add_ros2_parsers", "add_run_ros2_flags", "run_ros2_argv", "cmd_ros2"
 
 DISTROS = ("jazzy", "kilted", "rolling", "humble")
 FORMATS = ("rmw_zenoh", "ros2dds")
+SECURE_DDS = ("--format ros2dds cannot run with --secure: the DDS bridge's keys are bare topic names, which the access "
+              "rules cannot tell from other keys (use the rmw_zenoh format)")
 CMD_VEL_WARNING = ("warning: --publish-cmd-vel puts the simulation's commands on /<namespace>/cmd_vel: any robot listening "
                    "there on ROS 2 domain {domain} will move")
 
@@ -100,6 +102,8 @@ def run_ros2_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     if args.distro is not None:
         argv += ["--distro", args.distro]
     if args.ros2_format is not None:
+        if args.ros2_format == "ros2dds" and args.secure:
+            raise UsageError(SECURE_DDS)
         argv += ["--format", args.ros2_format]
     if args.publish_cmd_vel:
         print("chatterfree run: " + CMD_VEL_WARNING.format(domain=args.domain or 0), file=sys.stderr, flush=True)
@@ -114,6 +118,8 @@ def cmd_ros2(args: argparse.Namespace) -> int:
     from .launch.security import role_identity
 
     namespace = _namespace(args.namespace)
+    if args.format == "ros2dds" and args.secure is not None:
+        raise UsageError(SECURE_DDS)
     if args.publish_cmd_vel:
         print("chatterfree ros2: " + CMD_VEL_WARNING.format(domain=args.domain), file=sys.stderr, flush=True)
     conn = Connection(run=args.run, connect=tuple(args.connect), listen=tuple(args.listen), zenoh_config=args.zenoh_config,

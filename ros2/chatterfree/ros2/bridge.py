@@ -260,6 +260,12 @@ class NodeOut:
         cfg = self.cfg
         self.node = RosNode(self.link.session, name=node_name(cfg.run), domain=cfg.domain, distro=cfg.distro, format=cfg.format)
         self.pubs = {t.name: self.node.publisher(t, block=True) for t in self.topics}
+        for t in self.topics:
+            self.node.watch_foreign(t)
+
+    def foreign(self) -> dict[str, int]:
+        """Samples other sessions put on the bridge's topics, by topic."""
+        return dict(sorted(self.node.foreign.items())) if self.pubs else {}
 
     def publish(self, topic: Topic, payload: bytes) -> None:
         self.pubs[topic.name].put(payload)
@@ -277,12 +283,15 @@ def main(cfg: RoleConfig) -> int:
     """``chatterfree ros2``: mirror the run until its done; returns the exit code."""
     bcfg = config_of(cfg)
     bridges: list[Bridge] = []
+    outs: list[NodeOut] = []
 
     def build(rc: RoleConfig, setup: RunSetup, out: Outbox, link: Link) -> Bridge:
         sc = setup.scenario
         topics = RunTopics(sc.n, bcfg.namespace, cmd_vel=bcfg.cmd_vel)
-        bridge = Bridge(bcfg, sc, NodeOut(link, bcfg, topics.topics()))
+        ros = NodeOut(link, bcfg, topics.topics())
+        bridge = Bridge(bcfg, sc, ros)
         bridges.append(bridge)
+        outs.append(ros)
         print(f"ros2: mirroring run {bcfg.run!r} ({sc.name}, {sc.n} robots) on ROS 2 domain {bcfg.domain} as {bcfg.format} "
               f"({bcfg.distro}): {', '.join(t.name for t in topics.topics()[:4])}{' ...' if sc.n > 1 else ''}", flush=True)
         return bridge
@@ -292,3 +301,6 @@ def main(cfg: RoleConfig) -> int:
     finally:
         for b in bridges:
             print(b.stats.line(b.rejected.as_dict()), flush=True)
+        for o in outs:
+            if o.foreign():
+                print(f"ros2: samples of other publishers on the bridge's topics: {o.foreign()}", flush=True)

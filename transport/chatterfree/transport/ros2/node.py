@@ -189,6 +189,8 @@ class RosNode:
         self.info = NodeInfo(domain, str(session.info.zid()), 0, name, namespace, enclave)
         self._next_id = 1
         self._entities: list[Any] = []
+        self._watches: list[Any] = []
+        self.foreign: Counter[str] = Counter()  # samples other sessions put on our publishers' topics
         self.token = session.liveliness().declare_token(self.info.token()) if format == "rmw_zenoh" else None
 
     def _entity(self, kind: str, topic: str, msgtype: str, qos: Qos) -> EntityInfo | None:
@@ -212,6 +214,18 @@ class RosNode:
         self._entities.append(pub)
         return pub
 
+    def watch_foreign(self, topic: Topic) -> None:
+        """Count, in :attr:`foreign`, the samples another session puts on ``topic`` (a second
+        publisher of a topic this node publishes: a robot, another mirror). The callback only counts."""
+        name = topic.name
+        counts = self.foreign
+
+        def on_sample(_sample: zenoh.Sample) -> None:
+            counts[name] += 1
+
+        self._watches.append(self.session.declare_subscriber(self.key(topic.name, topic.msgtype), on_sample,
+                                                             allowed_origin=zenoh.Locality.REMOTE))
+
     def subscriber(self, topic: Topic, capacity: int = 64) -> RosSubscriber:
         entity = self._entity("MS", topic.name, topic.msgtype, topic.qos)
         sub = RosSubscriber(self.session, self.key(topic.name, topic.msgtype), entity, capacity)
@@ -228,6 +242,12 @@ class RosNode:
 
     def close(self) -> None:
         """Undeclare every publisher, subscriber and token of this node (the session stays open)."""
+        for watch in self._watches:
+            try:
+                watch.undeclare()
+            except zenoh.ZError:
+                pass
+        self._watches.clear()
         for entity in reversed(self._entities):
             entity.close()
         self._entities.clear()
