@@ -36,6 +36,16 @@ __all__ = ["RosNode", "RosPublisher", "RosSubscriber", "RosSample", "Taken", "Od
 T = TypeVar("T")
 
 
+def _undeclare(*entities: Any) -> None:
+    """Undeclare Zenoh entities (None: nothing), ignoring the ones the session already dropped."""
+    for entity in entities:
+        if entity is not None:
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                pass
+
+
 class RosPublisher:
     """One topic's publisher: :meth:`put` a CDR payload."""
 
@@ -59,13 +69,7 @@ class RosPublisher:
                                                          self.gid))
 
     def close(self) -> None:
-        entities: tuple[Any, ...] = (self.token, self.pub)
-        for entity in entities:
-            if entity is not None:
-                try:
-                    entity.undeclare()
-                except zenoh.ZError:
-                    pass
+        _undeclare(self.token, self.pub)
 
 
 @dataclass(frozen=True)
@@ -113,13 +117,7 @@ class RosSubscriber:
             out.append(RosSample(sample.payload.to_bytes(), att, time.time_ns()))
 
     def close(self) -> None:
-        entities: tuple[Any, ...] = (self.token, self.sub)
-        for entity in entities:
-            if entity is not None:
-                try:
-                    entity.undeclare()
-                except zenoh.ZError:
-                    pass
+        _undeclare(self.token, self.sub)
 
 
 @dataclass(frozen=True)
@@ -242,18 +240,10 @@ class RosNode:
 
     def close(self) -> None:
         """Undeclare every publisher, subscriber and token of this node (the session stays open)."""
-        for watch in self._watches:
-            try:
-                watch.undeclare()
-            except zenoh.ZError:
-                pass
+        _undeclare(*self._watches)
         self._watches.clear()
         for entity in reversed(self._entities):
             entity.close()
         self._entities.clear()
-        if self.token is not None:
-            try:
-                self.token.undeclare()
-            except zenoh.ZError:
-                pass
-            self.token = None
+        _undeclare(self.token)
+        self.token = None
