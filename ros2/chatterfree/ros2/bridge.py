@@ -78,12 +78,14 @@ class BridgeStats:
     last_tick: int | None = None
     dropped: int = 0  # ticks between the first and the last published that were never published
     final: bool = False  # the run's final poses were published
-    cpu_s: float = 0.0  # CPU of this process spent on the ticks it published (decode, encode, put)
+    cpu_s: float = 0.0  # CPU of this process spent publishing the ticks (encode, put)
     started: float = field(default_factory=time.process_time)
 
     def line(self, rejected: dict[str, int]) -> str:
         span = "no tick" if self.first_tick is None else f"ticks {self.first_tick}..{self.last_tick}"
-        per_tick = f", {1e6 * self.cpu_s / self.published:.0f} us CPU per tick" if self.published else ""
+        total = time.process_time() - self.started  # every thread of the process: decoding, Zenoh's own
+        per_tick = (f", {1e6 * self.cpu_s / self.published:.0f} us CPU per tick publishing, {1e6 * total / self.published:.0f} us "
+                    "CPU per tick in all" if self.published else "")
         rej = f"; rejected {rejected}" if rejected else ""
         return (f"ros2: published {self.published} ticks ({span}), {self.dropped} dropped{per_tick}, final pose "
                 f"{'published' if self.final else 'not published'}{rej}")
@@ -123,6 +125,7 @@ class Bridge(Role):
 
     def start(self) -> None:
         self.ros.open()
+        self.stats.started = time.process_time()  # the CPU per tick leaves out start-up (type hashes)
 
     def subscriptions(self) -> list[Sub]:
         run = self.cfg.run
