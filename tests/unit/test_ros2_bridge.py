@@ -128,6 +128,21 @@ def test_done_with_ticks_missing_waits_a_moment_then_publishes_the_final_pose():
     assert b.finished and b.stats.final and b.stats.dropped == sc.ticks - 1
 
 
+def test_a_bridge_behind_at_the_end_publishes_what_it_holds_as_long_as_ticks_come_out():
+    b, sink, now, sc = make()
+    b.handle(WORLD)
+    b.handle(done(sc, sc.ticks))
+    for k in range(sc.ticks - 1):  # the backlog comes out slowly: each tick within the grace of the last
+        now.t += 0.9
+        b.on_time()
+        assert not b.finished, k
+        b.handle(clock(sc, k))
+        b.handle(applied(sc, k))
+    now.t += 1.1
+    b.on_time()
+    assert b.finished and b.stats.final and b.stats.dropped == 1  # the last tick never came
+
+
 def test_samples_not_from_the_world_are_refused_and_early_ones_wait_for_its_token():
     b, sink, _now, sc = make()
     b.handle(clock(sc, 0))

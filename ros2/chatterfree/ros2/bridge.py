@@ -11,8 +11,10 @@ control, and this role reads them on ring channels of :data:`RING` samples (a mi
 up gets every tick; one that falls behind loses the oldest, which are counted as dropped). A
 bridge that joins late first gets the ticks the world still keeps in its cache. Tick k is
 published once its clock (the poses p_k) and its applied (the twist u_k) are both there; the
-run's final poses (tick K, from ``done``) are always published. It declares no token of the
-run and puts nothing on the run's keys, so the world neither waits for it nor misses it. Its
+run's final poses (tick K, from ``done``) are always published, after the ticks it still holds.
+It puts nothing on the run's keys and never makes a tick wait; it declares its liveliness token
+``alive/ros2/0/<zid>`` like every process of the run, so that a world that is the run's router
+stays (at most a minute) until the bridge has published what it holds. Its
 ROS 2 publishers use BLOCK congestion control: a ROS 2 subscriber that keeps up gets every
 tick, and one that cannot slows this bridge down (whose ring then drops old ticks, counted),
 never the world.
@@ -44,8 +46,8 @@ __all__ = ["BridgeConfig", "BridgeStats", "Bridge", "RosOut", "NodeOut", "RING",
 
 #: samples a ring channel keeps: 10 s of a 10 ms tick, what the world's cache holds at least
 RING = 1000
-LINGER_S = 0.5  # the session stays open this long after the last tick: what is queued still goes out
-DONE_GRACE_S = 1.0  # how long the final poses wait for ticks still queued behind the done
+LINGER_S = 1.0  # the session stays open this long after the last tick: what is queued still goes out
+DONE_GRACE_S = 1.0  # after done, the bridge ends once no queued tick has come out for this long
 
 
 @dataclass(frozen=True)
@@ -178,7 +180,8 @@ class Bridge(Role):
 
     def on_done(self, msg: wire.Done, item: Item) -> None:
         """The run is over: publish its final poses once the ticks still queued before it are out
-        (done travels apart from the per-tick keys), or after :data:`DONE_GRACE_S` at most."""
+        (done travels apart from the per-tick keys and a bridge may be behind), or once none has
+        come out for :data:`DONE_GRACE_S` (the rest were lost)."""
         why = self.world.refuse_done(msg, item.source, self.stats.last_tick if self.stats.last_tick is not None else -1)
         if why is not None:
             self.rejected.count(why)
@@ -220,6 +223,8 @@ class Bridge(Role):
             self.ros.publish(topic, payload)
         s.published += 1
         s.cpu_s += self._cpu() - t0
+        if self.done is not None:
+            self.done_at = self.now()  # progress: the grace runs from the last tick out
 
     # ------------------------------------------------------------------ time
     def deadline(self) -> float | None:
@@ -300,7 +305,7 @@ def main(cfg: RoleConfig) -> int:
         return bridge
 
     try:
-        return run_process(cfg, build, announce=False, linger_s=LINGER_S)
+        return run_process(cfg, build, linger_s=LINGER_S)
     finally:
         for b in bridges:
             print(b.stats.line(b.rejected.as_dict()), flush=True)

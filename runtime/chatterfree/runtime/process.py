@@ -126,12 +126,11 @@ class LinkOutbox:
 
 
 def run_process(cfg: RoleConfig, build: Callable[[RoleConfig, RunSetup, LinkOutbox, Link], Role], *,
-                session: dict[str, object] | None = None, linger_s: float = 0.0, announce: bool = True) -> int:
+                session: dict[str, object] | None = None, linger_s: float = 0.0) -> int:
     """Run one role in this process until it finishes; returns its exit code.
 
     ``session``: zenoh config keys of this role. ``linger_s``: how long the session stays open
     after the role's last message (the world's done must reach everyone before its router goes).
-    ``announce=False``: a read-only role that declares no token of the run (nobody waits for it).
     """
     stop = StopFlag()
     link = connect(cfg.connection, cfg.startup_timeout, session)
@@ -152,7 +151,7 @@ def run_process(cfg: RoleConfig, build: Callable[[RoleConfig, RunSetup, LinkOutb
             else:
                 raise ValueError(f"unknown subscription mode {sub.mode!r}")
         role.start()
-        if not role.finished and announce:
+        if not role.finished:
             link.declare_token(keys.alive(link.run_id, role.role, cfg.id, link.zid))
         code = run(role, link.recv, link.drain, link.take_all, lambda: bool(stop))
         rep = None if role.reported else role.report()

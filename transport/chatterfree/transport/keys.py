@@ -12,7 +12,7 @@ import re
 from dataclasses import dataclass
 
 __all__ = [
-    "ROOT", "ROLES", "PROCESS_ROLES", "ACCESS", "KeySpec", "KEY_TABLE", "validate_run_id", "prefix", "clock", "state", "leader",
+    "ROOT", "ROLES", "PROCESS_ROLES", "TOKEN_ROLES", "ACCESS", "KeySpec", "KEY_TABLE", "validate_run_id", "prefix", "clock", "state", "leader",
     "control", "applied", "event", "inject", "done", "report", "scenario", "alive", "alive_prefix",
     "all_keys", "strip_prefix", "spec_of", "keys_published_by", "keys_read_by",
 ]
@@ -30,6 +30,10 @@ ROLES = ("world", "leader", "follower", "record", "orchestrator", "operator", "v
 #: declares its own liveliness token and publishes its own report; these are what ``"any"`` means
 #: as a publisher in :data:`KEY_TABLE`.
 PROCESS_ROLES = ("world", "leader", "follower", "record")
+
+#: Roles that declare their own liveliness token and publish nothing else of the run: the ROS 2
+#: bridge (a world that is the router stays until it has left, the lockstep never waits for it).
+TOKEN_ROLES = ("ros2",)
 
 #: How a key is used: ``sample`` (put and subscribe), ``queryable`` (the publisher serves a
 #: queryable, the readers query it) or ``token`` (liveliness: the publisher declares a token,

@@ -20,9 +20,9 @@ certificate's common name) are derived from :data:`chatterfree.transport.keys.KE
 :func:`access_control`: each instance may put on the keys its role publishes (a follower on its
 own ``control/i`` only), subscribe to the keys its role reads, declare only its own liveliness
 token, and the orchestrator alone serves the ``scenario`` queryable. The ROS 2 bridge (``ros2``)
-reads the world's per-tick keys and may use the ROS 2 keys of every domain (rmw_zenoh's
-``<domain>/**`` data and ``@ros2_lv/<domain>/**`` tokens), and nothing else of the run: a ROS 2
-system joins a secure run with its credentials.
+reads the world's per-tick keys, declares its own liveliness token, and may use the ROS 2 keys of
+every domain (rmw_zenoh's ``<domain>/**`` data and ``@ros2_lv/<domain>/**`` tokens), and nothing
+else of the run: a ROS 2 system joins a secure run with its credentials.
 
 A process started with ``--secure DIR/<cn>`` uses these files wherever the directory is mounted:
 :func:`chatterfree.transport.session.build_config` resolves them against that directory.
@@ -109,7 +109,7 @@ def _reader_expr(run: str, spec: keys.KeySpec) -> str:
 def _own_expr(run: str, spec: keys.KeySpec, who: Identity) -> str | None:
     """The key (expression) of ``spec`` that ``who`` may publish on; None if it may not."""
     if spec.publisher == "any":
-        if who.role not in keys.PROCESS_ROLES:
+        if who.role not in keys.PROCESS_ROLES and not (spec.access == "token" and who.role in keys.TOKEN_ROLES):
             return None
         text = spec.pattern.replace("{role}", who.role).replace("{id}", str(who.id)).replace("{zid}", "*")
     elif spec.publisher == who.role:
