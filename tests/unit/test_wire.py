@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import sys
+from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
+import wiregolden
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -52,6 +55,28 @@ def valid_messages() -> dict[str, wire.Message]:
 
 def cls_of(kind: str) -> type[wire.Message]:
     return wire.SCHEMAS[kind][0]
+
+
+GOLDEN = json.loads((Path(__file__).parent / "wire_golden.json").read_text())
+
+
+def test_golden_bytes_of_every_kind() -> None:
+    """Each sample encodes to the committed bytes, and those bytes decode to an equal message."""
+    built = wiregolden.samples()
+    assert [k for k, _m in built] == [g["kind"] for g in GOLDEN["samples"]]
+    assert set(wire.KINDS) == {k for k, _m in built}
+    for (kind, msg), gold in zip(built, GOLDEN["samples"]):
+        payload = bytes.fromhex(gold["hex"])
+        assert encode(msg) == payload, kind
+        assert decode(payload, cls_of(kind), wiregolden.CTX) == msg
+        assert decode_any(payload, wiregolden.CTX) == msg
+
+
+def test_golden_rejection_reasons() -> None:
+    """The seeded corpus of malformed payloads is refused for the committed reasons, payload by payload."""
+    assert wiregolden.corpus_digest() == GOLDEN["corpus_sha256"]
+    got = [f"{wiregolden.outcome(p, k)} {wiregolden.outcome(p, None)}" for k, p in wiregolden.corpus()]
+    assert got == GOLDEN["rejections"]
 
 
 @pytest.mark.parametrize("kind", sorted(wire.KINDS))
