@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from chatterfree.transport import keys, wire
-from chatterfree.transport.link import DELETE, PUT, Link
+from chatterfree.transport.link import DELETE, MAX_BLOCK_S, PUT, Link
 from chatterfree.transport.session import TransportError, build_config, free_tcp_endpoint, open_session
 
 pytestmark = pytest.mark.timeout(30)
@@ -239,7 +239,86 @@ def test_recv_on_empty_link_returns_at_its_deadline(router: Link, run: str, time
     router.channel(keys.control(run, "*"), "ctl")
     t0 = time.monotonic()
     assert get(router, timeout) is None
-    assert time.monotonic() - t0 >= timeout  # never before the deadline (the upper bound is the waker's period)
+    assert time.monotonic() - t0 >= timeout  # never before the deadline
+
+
+def test_a_nearer_deadline_is_kept_while_a_later_timer_is_pending(router: Link, client: Link, run: str) -> None:
+    """A wait with a far deadline leaves its timer pending; a later wait with a nearer deadline
+    must still end at its own deadline, not at the far one."""
+    key = keys.control(run, 1)
+    router.channel(key, "ctl")
+    wait_matching(client, key)
+    client.put(key, b"x")
+    assert get(router, 60.0) is not None  # the data ends this wait; its 60 s timer stays pending
+    t0 = time.monotonic()
+    assert get(router, 0.3) is None
+    assert 0.3 <= time.monotonic() - t0 < 30.0
+
+
+def test_waits_share_timers(router: Link, client: Link, run: str) -> None:
+    """Many short waits (a tick's) share the pending timer: at most one timer query per
+    MAX_BLOCK_S of waiting, not one per wait."""
+    key = keys.control(run, 1)
+    router.channel(key, "ctl")
+    wait_matching(client, key)
+    queries: list[str] = []
+    router._timers._session = _Counting(router.session, queries)  # type: ignore[assignment]
+    t0 = time.monotonic()
+    for i in range(40):
+        threading.Timer(0.005, client.put, args=(key, bytes([i + 1]))).start()  # the wait blocks before it comes
+        item = get(router, 30.0)
+        assert item is not None and item.payload == bytes([i + 1])
+    assert len(queries) <= (time.monotonic() - t0) / MAX_BLOCK_S + 1  # one per wait would be 40
+
+
+def test_a_wait_looks_at_the_other_channels(router: Link, client: Link, run: str) -> None:
+    """A sample on another channel than the one waited on is taken within MAX_BLOCK_S, not at the deadline."""
+    router.channel(keys.control(run, "*"), "ctl")
+    router.channel(keys.leader(run), "lead")
+    wait_matching(client, keys.leader(run))
+    client.put(keys.leader(run), b"ref")
+    t0 = time.monotonic()
+    item = get(router, 60.0, "ctl")
+    assert item is not None and item.tag == "lead" and time.monotonic() - t0 < 30.0
+
+
+class _Counting:
+    """A session whose gets are counted before they are sent."""
+
+    def __init__(self, session, log: list) -> None:
+        self._session, self._log = session, log
+
+    def get(self, *args, **kwargs):
+        self._log.append(args[0])
+        return self._session.get(*args, **kwargs)
+
+
+def test_waits_with_deadlines_start_no_python_thread(endpoint: str, run: str) -> None:
+    """Channels and waits with deadlines need no thread of the Link's (no waker): the deadlines
+    are Zenoh query timeouts."""
+    with Link(open_session(mode="router", listen=[endpoint]), run) as link:
+        link.channel(keys.control(run, "*"), "ctl")
+        before = threading.active_count()
+        for timeout in (0.0, 0.05, 0.2, 0.1):
+            assert get(link, timeout, "ctl") is None
+        assert threading.active_count() == before
+
+
+def test_signal_handlers_run_while_recv_blocks(router: Link, run: str) -> None:
+    """A role's StopFlag is a signal handler: it must run while the role waits on a channel."""
+    import signal
+
+    router.channel(keys.control(run, "*"), "ctl")
+    seen: list[float] = []
+    old = signal.signal(signal.SIGALRM, lambda *_: seen.append(time.monotonic()))
+    try:
+        t0 = time.monotonic()
+        signal.setitimer(signal.ITIMER_REAL, 0.2)
+        assert get(router, 3.0) is None
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert len(seen) == 1 and seen[0] - t0 < 2.0  # during the 3 s wait, not after it
 
 
 def test_a_watched_sample_wakes_a_blocked_recv(router: Link, client: Link, run: str) -> None:

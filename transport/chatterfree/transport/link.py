@@ -3,17 +3,31 @@
 Receiving without a Python callback per sample. Per-tick data arrives on *channels*:
 subscriptions with a Zenoh FIFO (or ring) channel handler, drained by the role's own thread
 in :meth:`Link.recv`. Rare inputs (liveliness changes, ``done``, injections, intrusion
-watches) arrive on *watches*: callbacks that only append to a side queue.
+watches) arrive on *watches*: callbacks that only append to a side queue (zenoh-python runs
+each on a thread of its own that sleeps until a sample comes; run on Zenoh's network thread
+instead, a watch that wakes the role deadlocks a liveliness subscriber with history).
 
-``recv`` has a deadline although a channel's ``recv()`` has none: while the role's thread is
-blocked on a channel, a waker thread puts an empty sample on that channel's key, delivered
-to this session only (``Locality.SESSION_LOCAL``), when the deadline passes, when a watch
-queued something, or every ``max_block_s`` (so that signal handlers run). Empty samples are
-never returned. On the hot path this costs the role's thread one attribute write per wait
-and nothing else: the waker only looks, every ``poll_s``.
+Deadlines without a thread. A channel's ``recv()`` has no timeout, so while the role's thread
+is blocked on a channel, something must put an empty sample on that channel's key, delivered
+to this session only (``Locality.SESSION_LOCAL``), when the deadline passes or a watch queued
+something, and at least every ``MAX_BLOCK_S`` so that the other channels are looked at (a
+role waits on the channel it expects, but a sample may come on another). The watch does it
+from its callback. For a deadline, Zenoh's own query timeout is
+the timer: ``recv`` sends a session-local query to a queryable of this link that keeps every
+query unanswered (a ring channel nobody drains), with the time left as its timeout; when the
+query times out, Zenoh drops its reply callback, and that drop (run by Zenoh's timer task, no
+Python thread) puts the empty sample. A query
+is sent only when no pending one fires before the deadline: however many waits a tick has,
+they cost at most one query per ``MAX_BLOCK_S`` (about 8 µs each); on the hot path the role's
+thread writes one attribute and compares two floats per wait. Empty samples are never returned.
 
-Publishing: cached publishers with the kind's Zenoh encoding, each put stamped with the
-publisher's ``source_info`` so that receivers can tell sessions apart.
+Signals: zenoh-python's ``recv`` runs Python's signal handlers every 100 ms while it blocks,
+so a StopFlag is set within that time; the role loop sees it at its next item or deadline.
+
+Publishing: declared publishers with the kind's Zenoh encoding; each plain publisher stamps
+its puts with one ``source_info`` made when it is declared (receivers use its session id to
+tell sessions apart), so a put allocates nothing. An advanced publisher (``cache`` > 0, for a
+recovering subscriber) stamps its own.
 """
 
 from __future__ import annotations
@@ -32,13 +46,17 @@ import zenoh.handlers
 from . import keys, wire
 from .session import TransportError, one_line
 
-__all__ = ["Item", "Link", "PUT", "DELETE"]
+__all__ = ["Item", "Link", "PUT", "DELETE", "MAX_BLOCK_S"]
 
 log = logging.getLogger(__name__)
 
 PUT = b"PUT"
 DELETE = b"DELETE"
 _LOCAL = zenoh.Locality.SESSION_LOCAL
+# timer queries the link's queryable holds; pushing out the oldest ends it (a no-op once it timed
+# out, a spurious wake-up if it had not: only with more timers pending at once than this)
+_HELD_QUERIES = 256
+MAX_BLOCK_S = 0.1  # the longest a wait goes without looking at every channel
 
 
 class Item(NamedTuple):
@@ -58,6 +76,12 @@ def _wake_key(key_expr: str) -> str:
 _Entity = TypeVar("_Entity")  # a declared Zenoh entity (subscriber, publisher, token, ...)
 
 
+def _on_drop(on_drop: Callable[[], None]) -> zenoh.handlers.Callback[Any]:
+    """A reply handler that ignores replies and runs ``on_drop``, on Zenoh's own thread, when
+    its query ends."""
+    return zenoh.handlers.Callback(_ignore, on_drop, indirect=False)
+
+
 class _Channel:
     __slots__ = ("tag", "sub", "wake")
 
@@ -68,30 +92,70 @@ class _Channel:
 
 
 class _Publisher:
-    """A declared publisher that stamps its puts with its own source info (an advanced
-    publisher, which keeps a cache for late or stalled subscribers, stamps its own)."""
+    """A declared publisher; a plain one stamps its puts with its own source info, made once
+    (an advanced publisher, which keeps a cache for late or stalled subscribers, stamps its own)."""
 
-    __slots__ = ("pub", "source_id", "sn", "stamp")
+    __slots__ = ("pub", "put")
 
     def __init__(self, pub: Any, stamp: bool = True) -> None:
         self.pub = pub
-        self.source_id = pub.id
-        self.sn = 0
-        self.stamp = stamp
+        if stamp:
+            info = zenoh.SourceInfo(pub.id, 0)
+            zput = pub.put
 
-    def put(self, payload: bytes) -> None:
-        if self.stamp:
-            self.sn += 1
-            self.pub.put(payload, source_info=zenoh.SourceInfo(self.source_id, self.sn))
+            def put(payload: bytes) -> None:
+                zput(payload, source_info=info)
+            self.put: Callable[[bytes], None] = put
         else:
-            self.pub.put(payload)
+            self.put = pub.put
+
+
+class _Timers:
+    """Deadlines as session-local queries that time out (see the module docstring)."""
+
+    def __init__(self, session: zenoh.Session, key: str, wake: Callable[[], None]) -> None:
+        self._session = session
+        self._key = key
+        self._wake = wake
+        self._lock = threading.Lock()
+        self._pending: dict[int, float] = {}  # timer id -> the deadline it stands for
+        self._next_id = 0
+        self.first: float | None = None  # the earliest deadline a pending timer stands for
+        self.queryable = session.declare_queryable(key, zenoh.handlers.RingChannel(_HELD_QUERIES), allowed_origin=_LOCAL)
+
+    def cover(self, deadline: float, now: float) -> None:
+        """Make sure a wake-up comes at or before ``deadline`` (``time.monotonic``)."""
+        first = self.first
+        if first is not None and first <= deadline:
+            return
+        with self._lock:
+            self._next_id += 1
+            tid = self._next_id
+            self._pending[tid] = deadline
+            self.first = deadline if self.first is None else min(self.first, deadline)
+        try:
+            self._session.get(self._key, _on_drop(lambda: self._fired(tid)), timeout=max(0.0, deadline - now),
+                              allowed_destination=_LOCAL)
+        except zenoh.ZError as exc:  # the session is closing
+            log.debug("timer query failed: %s", exc)
+            self._fired(tid)
+
+    def _fired(self, tid: int) -> None:
+        with self._lock:
+            if self._pending.pop(tid, None) is None:
+                return
+            self.first = min(self._pending.values(), default=None)
+        self._wake()
+
+
+def _ignore(_reply: Any) -> None:
+    """A timer query's replies: there are none (its queryable never answers)."""
 
 
 class Link:
     """One session for one run; every key lies under ``chatterfree/<run_id>/``."""
 
-    def __init__(self, session: zenoh.Session, run_id: str, *, close_session: bool = True,
-                 poll_s: float = 0.02, max_block_s: float = 0.1) -> None:
+    def __init__(self, session: zenoh.Session, run_id: str, *, close_session: bool = True) -> None:
         self.run_id = keys.validate_run_id(run_id)
         self._head = keys.prefix(run_id) + "/"
         self._session = session
@@ -104,14 +168,9 @@ class Link:
         self._entities: list[Any] = []
         self._lock = threading.Lock()
         self._closed = False
-        # (channel blocked on, deadline or None, monotonic time the wait began); None when not blocked
-        self._blocked: tuple[_Channel, float | None, float] | None = None
-        self._wake_pending = False
-        self._soon = threading.Event()  # the role blocked with a deadline nearer than poll_s: the waker must not oversleep it
-        self._poll_s = poll_s
-        self._max_block_s = max_block_s
-        self._waker = threading.Thread(target=self._wake_loop, name="link-waker", daemon=True)
-        self._waker.start()
+        self._blocked: _Channel | None = None  # the channel the role's thread waits on, if it does
+        self._timers = _Timers(session, f"{self._head}_timer/{self.zid}", self._poke)
+        self._entities.append(self._timers.queryable)
 
     # ------------------------------------------------------------------ helpers
     def _check_key(self, key: str) -> str:
@@ -305,9 +364,8 @@ class Link:
                     return None
                 continue
             ch = self._by_tag[wait_on] if wait_on is not None else self._channels[0]
-            self._blocked = (ch, deadline, now)
-            if deadline is not None and deadline - now < self._poll_s:
-                self._soon.set()
+            self._blocked = ch  # from here on, a watch or a timer wakes this wait
+            self._timers.cover(now + MAX_BLOCK_S if deadline is None else min(deadline, now + MAX_BLOCK_S), now)
             if self._side:  # queued between poll() and the line above: do not sleep on it
                 self._blocked = None
                 continue
@@ -330,37 +388,15 @@ class Link:
                 return out
             out.append(item)
 
-    # ------------------------------------------------------------------ the waker
-    def _wake(self, ch: _Channel) -> None:
-        try:
-            ch.wake.put(b"")
-        except Exception as exc:  # closing
-            log.debug("wake failed: %s", exc)
-
+    # ------------------------------------------------------------------ waking a blocked recv
     def _poke(self) -> None:
-        """A watch queued something: wake the role's thread if it sleeps on a channel."""
-        blocked = self._blocked
-        if blocked is not None:
-            self._wake(blocked[0])
-
-    def _wake_loop(self) -> None:
-        woken = None  # the wait last woken: it is not woken again before poll_s has passed
-        while not self._closed:
-            blocked = self._blocked
-            pause = self._poll_s
-            if blocked is not None and blocked[1] is not None and blocked is not woken:
-                pause = min(pause, max(0.0, blocked[1] - time.monotonic()))
-            if self._soon.wait(pause):
-                self._soon.clear()
-                continue  # a nearer deadline: measure the pause again
-            blocked = self._blocked
-            if blocked is None:
-                continue
-            ch, deadline, since = blocked
-            now = time.monotonic()
-            if (deadline is not None and now >= deadline) or now - since >= self._max_block_s:
-                self._wake(ch)
-                woken = blocked
+        """A watch queued something or a deadline came: wake the role's thread if it waits on a channel."""
+        ch = self._blocked
+        if ch is not None:
+            try:
+                ch.wake.put(b"")
+            except Exception as exc:  # closing
+                log.debug("wake failed: %s", exc)
 
     # ------------------------------------------------------------------ liveliness
     def declare_token(self, key: str) -> zenoh.LivelinessToken:
@@ -415,9 +451,7 @@ class Link:
             entities = [p.pub for p in self._publishers.values()] + self._entities[::-1]
             self._publishers.clear()
             self._entities.clear()
-        blocked = self._blocked
-        if blocked is not None:
-            self._wake(blocked[0])
+        self._poke()
         for entity in entities:
             try:
                 entity.undeclare()
