@@ -23,6 +23,12 @@ Rules:
   that does not use it is byte for byte what it was before the field existed.
 
 Tick filtering (stale or future ``k``) is the receiver's business.
+
+Why not msgspec (0.23) for the classes and the decoder: its strict decoding turns an int into
+a float where a float is expected (``bad_type`` here), it validates the first object before it
+sees trailing bytes (``{"v": 2}`` plus a byte is ``missing_field`` there, ``not_msgpack``
+here), it skips unknown fields without checking them (an int map key inside one is
+``not_msgpack`` here), and a field left out only when None would be ``UNSET``, not None.
 """
 
 from __future__ import annotations
