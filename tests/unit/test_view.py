@@ -12,6 +12,7 @@ import pytest
 
 from chatterfree.consensus.scenario import load_scenario
 from chatterfree.drawing import rerun as rview
+from chatterfree.drawing import rerunscene as scene
 from chatterfree.drawing import style
 from chatterfree.drawing.foxglove import FoxgloveFrames
 from chatterfree.drawing.layout import layout_json, series_paths
@@ -48,18 +49,18 @@ def test_slot_order_outlines_the_diamond():
 def test_trail_bands_cover_the_last_seconds_only():
     ts = np.arange(0.0, 30.0, 0.1)
     xy = np.c_[ts, np.zeros_like(ts)]
-    bands = rview._trail_bands(ts, xy, 30.0, 10.0, 4)
+    bands = scene.trail_bands(ts, xy, 30.0, 10.0, 4)
     assert len(bands) == 4
     pts = np.concatenate(bands)
     assert pts[:, 0].min() >= 20.0 - 1e-9 and pts[:, 0].max() <= 30.0
     assert all(len(b) >= 2 for b in bands)
-    early = rview._trail_bands(ts[:3], xy[:3], 0.2, 10.0, 4)  # shorter than the window: still four strips
+    early = scene.trail_bands(ts[:3], xy[:3], 0.2, 10.0, 4)  # shorter than the window: still four strips
     assert len(early) == 4 and all(len(b) >= 2 for b in early)
 
 
 def test_dashes_leave_gaps():
     p, q = np.array([0.0, 0.0]), np.array([1.0, 0.0])
-    dashes = rview._dashes(p, q, 0.1)
+    dashes = scene._dashes(p, q, 0.1)
     drawn = sum(float(np.hypot(*(b - a))) for a, b in dashes)
     assert len(dashes) == 5 and drawn == pytest.approx(0.5)
 
@@ -127,3 +128,37 @@ def test_layout_file_is_what_the_builder_makes():
     assert committed == layout_json(), "regenerate with: make foxglove-layout"
     paths = series_paths(json.loads(committed))
     assert "/metrics/formation_error.log10_max" in paths and "/metrics/controls.v" in paths
+
+
+def test_replay_and_live_scene_log_the_same_entities_with_the_same_styles(tmp_path):
+    """One scene definition: a replay of a run and the same run logged frame by frame by the live
+    scene write the same entity paths, with the same static styles (both .rrd read back with
+    Rerun's own reader)."""
+    from chatterfree.consensus.engine import run_inproc
+    from support.rrd import read_rrd
+
+    sc = load_scenario("paper").with_changes({"duration": 1.0})
+    trace = run_inproc(sc)
+    geom = style.SceneGeometry.from_scenario(sc)
+    replayed = tmp_path / "replay.rrd"
+    rview.replay_trace(trace, geom, save=str(replayed), recording_id="replay")
+    live_rrd = tmp_path / "live.rrd"
+    rec = rview.open_sink("chatterfree", save=str(live_rrd), recording_id="live")
+    live = rview.LiveScene(geom)
+    rec.send_blueprint(live.start())
+    for ev in trace.events:
+        live.event(ev)
+    for k in range(trace.ticks + 1):
+        ku = min(k, trace.ticks - 1)
+        live.frame(k, trace.poses[k], trace.leader[k], trace.edge_up[ku], trace.pin_up[ku])
+        if k < trace.ticks:
+            live.controls(k, trace.applied[k])
+    rec.flush(timeout_sec=30.0)
+    rec.disconnect()
+    a, b = read_rrd(replayed), read_rrd(live_rrd)
+    world = {p for p in a if p.startswith(("/world", "/series", "/links", "/events"))}
+    assert "/events" in world and world == {p for p in b if p.startswith(("/world", "/series", "/links", "/events"))}
+    for path in world:
+        assert a[path].static == b[path].static or path in ("/world/grid", "/world/axes", "/world/axes/ticks",
+                                                            "/world/leader/path"), path  # the grid grows live; the path is drawn as it goes
+    assert a["/world/robot_1/marker"].at("Points2D:positions", 1.0) == b["/world/robot_1/marker"].at("Points2D:positions", 1.0)

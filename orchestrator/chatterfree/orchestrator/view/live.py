@@ -129,7 +129,7 @@ class LiveViewer:
     """Draws a run from its world's messages; sinks are optional (tests drive it without Zenoh)."""
 
     setup: RunSetup
-    rerun_scene: Any | None = None  # view.rerun.LiveScene, logging into the current recording
+    rerun_scene: Any | None = None  # drawing.rerun.LiveScene, logging into the current recording
     send_blueprint: Callable[[Any], None] | None = None
     foxglove: FoxgloveOut | None = None
     stats: LiveStats = field(default_factory=LiveStats)
