@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from chatterfree.orchestrator.analysis.bench import ring_scenario
+from chatterfree.orchestrator.analysis.benchcosim import ring_scenario
 
 
 def test_ring_scenario_is_valid_for_bench_sizes():

@@ -30,7 +30,8 @@ def test_cosim_hash_equals_inproc(name, tmp_path):
 
 
 def test_one_os_process_per_robot_and_no_leftovers(tmp_path):
-    proc, run_id, endpoint = start_run("paper", tmp_path / "out", "--no-figures")
+    run = start_run("paper", tmp_path / "out", "--no-figures")
+    run_id, endpoint, proc = run.run_id, run.listen, run.proc
     controls: dict[int, int] = {}
     try:
         # find the processes of this run from the process table, from outside
@@ -61,12 +62,10 @@ def test_one_os_process_per_robot_and_no_leftovers(tmp_path):
         finally:
             bus.close()
         assert sorted(controls) == [1, 2, 3, 4] and min(controls.values()) > 20
-        proc.communicate(timeout=300)
+        code = run.finish(300).exit_code
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-    assert proc.returncode == 0
+        run.kill()
+    assert code == 0
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert sorted((p["role"], p["id"]) for p in s["processes"]) == sorted(
         [("record", 0), ("world", 0), ("leader", 0)] + [("follower", i) for i in range(1, 5)]

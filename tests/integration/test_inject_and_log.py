@@ -22,7 +22,8 @@ def _wait_for_tick(endpoint: str, run_id: str, k_min: int, timeout: float = 60.0
 
 def test_isolate_robot_3_by_command_then_recover(tmp_path):
     out = tmp_path / "out"
-    proc, run_id, endpoint = start_run("paper", out, "--no-figures")
+    run = start_run("paper", out, "--no-figures")
+    run_id, endpoint = run.run_id, run.listen
     try:
         k_now = _wait_for_tick(endpoint, run_id, 300)  # t = 3 s: still converging
         r = run_cli(["inject", "--run", run_id, "--connect", endpoint, "isolate", "3", "--for", "5"], timeout=60)
@@ -33,12 +34,10 @@ def test_isolate_robot_3_by_command_then_recover(tmp_path):
         assert huge.returncode == 0  # lasts to the end of the run; the world never dies on a command
         neg = run_cli(["inject", "--run", run_id, "--connect", endpoint, "isolate", "3", "--for", "-1"], timeout=60)
         assert neg.returncode == 2 and "--for" in neg.stderr
-        proc.communicate(timeout=300)
+        code = run.finish(300).exit_code
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-    assert proc.returncode == 0
+        run.kill()
+    assert code == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["end_reason"] == "completed" and s["final_formation_error"] < 0.05  # 2-3 cut to the end: still a path
     changes = s["topology_changes"]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import psutil
 
+from chatterfree.orchestrator.launch.harness import CosimProcess
 from chatterfree.transport.session import free_tcp_endpoint
 
 from .procs import chatterfree_cmd, run_processes
@@ -31,26 +32,16 @@ def run_cli(args: list[str], timeout: float = 300, **kw) -> subprocess.Completed
     return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout, **kw)
 
 
-def start_run(scenario: str, out: Path, *extra: str, run_id: str | None = None, endpoint: str | None = None):
-    """Start `chatterfree run` in the background; returns (Popen, run_id, endpoint)."""
-    run_id = run_id or new_run_id()
-    endpoint = endpoint or free_tcp_endpoint()
-    cmd = CLI + ["run", scenario, "--out", str(out), "--run-id", run_id, "--listen", endpoint, "--quiet", *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return proc, run_id, endpoint
+def start_run(scenario: str | Path, out: Path, *extra: str, run_id: str | None = None, endpoint: str | None = None) -> CosimProcess:
+    """Start `chatterfree run` in the background, with a run id and an endpoint an observer can use."""
+    return CosimProcess(scenario, out, "--quiet", *extra, run_id=run_id or new_run_id(), listen=endpoint or free_tcp_endpoint())
 
 
-def cosim(scenario: str, out: Path, *extra: str, timeout: float = 300) -> tuple[int, dict]:
-    proc, run_id, _ep = start_run(scenario, out, *extra)
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-    summary_path = out / "summary.json"
-    assert summary_path.exists(), f"no summary; stdout={stdout!r} stderr={stderr!r}"
-    return proc.returncode, json.loads(summary_path.read_text())
+def cosim(scenario: str | Path, out: Path, *extra: str, timeout: float = 300) -> tuple[int, dict]:
+    """`chatterfree run` to its end: (exit code, summary.json), which it must have written."""
+    res = start_run(scenario, out, *extra).finish(timeout)
+    assert res.summary is not None, f"no summary; stdout={res.stdout!r} stderr={res.stderr!r}"
+    return res.exit_code, res.summary
 
 
 def inproc(scenario: str, out: Path) -> dict:
@@ -62,8 +53,6 @@ def inproc(scenario: str, out: Path) -> dict:
 def run_services(cmds, log_dir: Path, timeout: float, prefix: list[str] | None = None) -> tuple[dict, dict]:
     """Start each (name, argv) service as its own process, wait for
     all within ``timeout`` s, kill what is left; returns (exit codes, log tails) by name."""
-    import time
-
     procs: dict[str, subprocess.Popen] = {}
     try:
         for name, argv in cmds:
@@ -116,64 +105,32 @@ def inproc_hash(scenario: Path, tmp: Path) -> str:
 
 
 # ---------------------------------------------------------------------- a co-simulation run
-class CosimRun:
-    """``chatterfree run SCENARIO --run-id ID --listen tcp/127.0.0.1:PORT`` as a subprocess."""
+class CosimRun(CosimProcess):
+    """``chatterfree run SCENARIO --run-id ID --listen tcp/127.0.0.1:PORT`` as a subprocess in a
+    session of its own (a signal sent to the test's process group never reaches it, and only
+    the pid we signal gets the signal)."""
 
-    def __init__(self, scenario: Path, out: Path, *, deadline: float | None = None, extra: tuple[str, ...] = (),
+    def __init__(self, scenario: Path | None, out: Path, *, deadline: float | None = None, extra: tuple[str, ...] = (),
                  run_id: str | None = None, command: list[str] | None = None, console: Path | None = None) -> None:
         """``command`` replaces ``run SCENARIO --out OUT`` (``resume RUN_DIR``, say); ``console``
         is where its stdout/stderr go (default: beside ``out``)."""
-        self.run_id = run_id or f"t-{secrets.token_hex(4)}"
-        self.listen = free_tcp_endpoint()
+        flags = [*([] if command is not None else ["--quiet"]), "--no-figures", "--startup-timeout", "20",
+                 *(["--deadline", repr(deadline)] if deadline is not None else []), *extra]
+        super().__init__(scenario, out, *flags, run_id=run_id or new_run_id(), listen=free_tcp_endpoint(), command=command,
+                         console=console, new_session=True)
         self.endpoint = self.listen
-        self.out = out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        head = command if command is not None else ["run", str(scenario), "--out", str(out), "--quiet"]
-        cmd = chatterfree_cmd() + head + ["--run-id", self.run_id, "--listen", self.listen, "--no-figures", "--startup-timeout", "20"]
-        if deadline is not None:
-            cmd += ["--deadline", repr(deadline)]
-        cmd += list(extra)
-        console = console if console is not None else out.parent / out.name
-        self._console = console
-        self._stdout = open(f"{console}.stdout", "wb")
-        self._stderr = open(f"{console}.stderr", "wb")
-        self.t0 = time.monotonic()
-        # own session: a signal sent to the test's process group never reaches it, and only
-        # the pid we signal gets the signal
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._stdout, stderr=self._stderr, start_new_session=True)
 
-    def wait(self, timeout: float = 30.0) -> int:
-        try:
-            return self.proc.wait(timeout=timeout)
-        finally:
-            self._stdout.close()
-            self._stderr.close()
-
-    @property
-    def stderr(self) -> str:
-        return open(f"{self._console}.stderr", errors="replace").read()
-
-    @property
-    def stdout(self) -> str:
-        return open(f"{self._console}.stdout", errors="replace").read()
-
-    def summary(self) -> dict:
-        return json.loads((self.out / "summary.json").read_text())
+    def summary(self) -> dict:  # type: ignore[override]
+        s = super().summary()
+        assert s is not None, f"no summary.json in {self.out}; stderr: {self.stderr[-1500:]!r}"
+        return s
 
     def kill_everything(self) -> None:
         """Cleanup: SIGKILL whatever of this run is left, by pid."""
-        for p in [self.proc] if self.proc.poll() is None else []:
-            p.kill()
+        self.kill()
         for p in run_processes(self.run_id):
             try:
                 p.send_signal(signal.SIGCONT)
                 p.kill()
             except psutil.NoSuchProcess:
                 pass
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            pass
-        for f in (self._stdout, self._stderr):
-            if not f.closed:
-                f.close()

@@ -1,4 +1,4 @@
-"""Changing a scenario by dotted key (scenario.with_changes) and the sweep's VALUES syntax."""
+"""Changing a scenario by dotted key (scenario.with_changes), the sweep's VALUES syntax, and the scenario builder."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import tomllib
 import pytest
 
 from chatterfree.consensus.engine import run_inproc
-from chatterfree.consensus.scenario import ScenarioError, builtin_text, load_scenario, parse_key, with_changes
+from chatterfree.consensus.scenario import ScenarioError, builtin_text, load_scenario, parse_key, parse_scenario, with_changes
+from chatterfree.consensus.scenariobuild import ring_edges, ring_scenario_text, scenario_text
 from chatterfree.consensus.trace import trajectory_sha256
 from chatterfree.orchestrator.analysis.sweep import parse_set, plan_runs
 from chatterfree.runtime.exits import UsageError
@@ -80,3 +81,28 @@ def test_plan_names_the_bad_value_and_counts_the_grid():
         plan_runs(text, "lossy", [parse_set("law.gamma=0.5,1.0")], None, "inproc")
     with pytest.raises(UsageError, match="--seeds"):
         plan_runs(text, "lossy", [parse_set("seed=1,2")], 2, "inproc")
+
+
+# ----------------------------------------------------------------------------- the builder
+def test_scenario_text_writes_what_the_parser_reads_back():
+    sc = load_scenario("hexagon")
+    again = parse_scenario(scenario_text(tomllib.loads(sc.source)), "<rewritten>")
+    assert again == sc  # every part equal (source and origin are not compared)
+
+
+@pytest.mark.parametrize("n, edges", [(1, []), (2, [[1, 2]]), (3, [[1, 2], [2, 3], [3, 1]])])
+def test_ring_edges(n, edges):
+    assert ring_edges(n) == edges
+
+
+def test_ring_scenario_text_is_a_valid_ring_with_robot_1_pinned():
+    robots = [((float(i), -12.0, 0.0), (float(i), 0.0)) for i in range(5)]
+    sc = parse_scenario(ring_scenario_text(robots, 2.0, name="r", description="d", seed=4, formation="point-ahead"), "<ring>")
+    assert (sc.name, sc.n, sc.seed, sc.ticks, sc.formation.kind) == ("r", 5, 4, 200, "point-ahead")
+    assert sc.base_edges == ((1, 2, 1.0), (2, 3, 1.0), (3, 4, 1.0), (4, 5, 1.0), (5, 1, 1.0))
+    assert sc.base_pins == (1.0, 0.0, 0.0, 0.0, 0.0)
+    assert [r.pose for r in sc.robots] == [p for p, _o in robots] and [r.offset for r in sc.robots] == [o for _p, o in robots]
+    assert (sc.leader.kind, sc.leader.get("radius"), sc.leader.get("omega")) == ("circle", 12.0, 1.0 / 3.0)
+    assert (sc.law.kind, sc.law.gamma, sc.law.u1, sc.law.u2) == ("continuous", 0.5, (3.5, 3.5), (0.5, 0.5))
+    with pytest.raises(ValueError):
+        ring_edges(0)

@@ -22,7 +22,7 @@ from chatterfree.consensus.summary import build_summary, strip_wall
 from chatterfree.consensus.topology import LinkEvent, LossModel, TopologyTimeline
 from chatterfree.consensus.trace import trajectory_sha256
 from chatterfree.consensus.vectorized import VectorizedUnsupported, check_supported, run_vectorized
-from chatterfree.orchestrator.analysis.bench import ring_scenario_toml
+from chatterfree.orchestrator.analysis.benchcosim import ring_scenario_toml
 from chatterfree.orchestrator.cli import main
 
 

@@ -10,12 +10,8 @@ one line per run and a verdict; exit 0 only if every run matched.
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import os
-import re
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -23,8 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from chatterfree.consensus.engine import run_inproc
-from chatterfree.consensus.scenario import load_scenario, parse_scenario
+from chatterfree.consensus.scenario import load_scenario, parse_scenario, with_changes
 from chatterfree.consensus.trace import trajectory_sha256
+from chatterfree.orchestrator.launch.harness import run_cosim
 
 
 def _burn(stop_at: float) -> None:
@@ -73,9 +70,8 @@ class Hogs:
 
 
 def scenario_file(duration: float, out: Path) -> Path:
-    text = re.sub(r"(?m)^duration = .*$", f"duration = {duration!r}", load_scenario("paper").source)
     path = out / f"paper-{duration:g}s.toml"
-    path.write_text(text)
+    path.write_text(with_changes(load_scenario("paper"), {"duration": duration}).source)
     return path
 
 
@@ -86,24 +82,18 @@ def soak(runs: int, hogs: int, duration: float, out: Path, *, timeout_s: float =
     out.mkdir(parents=True, exist_ok=True)
     path = scenario_file(duration, out)
     ref = trajectory_sha256(run_inproc(parse_scenario(path.read_text(), str(path))).poses)
-    exe = Path(sys.executable).parent / "chatterfree"
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "chatterfree"]
     results = []
     with Hogs(hogs, limit_s=runs * timeout_s):
         for i in range(runs):
             record = i % 2 == 0
             dest = out / f"run-{i}"
-            argv = cmd + ["run", str(path), "--out", str(dest), "--quiet", "--no-figures"] + ([] if record else ["--no-record"])
             t0 = time.monotonic()
-            proc = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s)
+            res = run_cosim(path, dest, "--quiet", "--no-figures", *([] if record else ["--no-record"]), timeout=timeout_s)
             wall = time.monotonic() - t0
             dest.mkdir(parents=True, exist_ok=True)
-            (dest / "console.txt").write_text(proc.stdout + proc.stderr)  # what the run said, for a failed one
-            try:
-                s = json.loads((dest / "summary.json").read_text())
-            except (OSError, ValueError):
-                s = {}
-            results.append(SoakRun(i, record, proc.returncode, bool(s.get("completed")), s.get("trajectory_sha256") == ref,
+            (dest / "console.txt").write_text(res.stdout + res.stderr)  # what the run said, for a failed one
+            s = res.summary or {}
+            results.append(SoakRun(i, record, res.exit_code, bool(s.get("completed")), s.get("trajectory_sha256") == ref,
                                    s.get("ticks_per_s"), wall, os.getloadavg()[0]))
             if on_run is not None:
                 on_run(results[-1])

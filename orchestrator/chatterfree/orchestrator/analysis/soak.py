@@ -11,59 +11,40 @@ and the MCAP message counts per wire topic against what a clean run must contain
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import secrets
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import psutil
 
+from chatterfree.consensus.scenariobuild import ring_scenario_text
+from chatterfree.orchestrator.launch.harness import CosimProcess
 from chatterfree.orchestrator.observe import Observer
 from chatterfree.transport.session import free_tcp_endpoint
 
 
-def soak_scenario(robots: int, ticks: int, dt: float = 0.01) -> str:
-    """A ring of ``robots`` unicycles on a circle of radius 3 m around the paper's circle leader."""
-    lines = [
-        "# soak benchmark: ring of N robots, robot 1 pinned",
-        f'name = "soak-{robots}"',
-        f'description = "Soak: {robots} unicycles in a ring around the circle leader, {ticks} ticks."',
-        f"dt = {dt!r}",
-        f"duration = {ticks * dt!r}",
-        "seed = 3",
-        "",
-        "[formation]",
-        'kind = "chained"',
-        "k0 = 1.0",
-        'feedforward = "broadcast"',
-        "",
-        "[law]",
-        'kind = "continuous"',
-        "gamma = 0.5",
-        'discretisation = "implicit-network"',
-        "u1 = { alpha = 3.5, beta = 3.5 }",
-        "u2 = { alpha = 0.5, beta = 0.5 }",
-        "",
-        "[leader]",
-        'kind = "circle"',
-        "radius = 12.0",
-        "omega = 0.3333333333333333",
-        "",
-        "[graph]",
-        "edges = [" + ", ".join(f"[{i}, {i % robots + 1}]" for i in range(1, robots + 1)) + "]",
-    ]
+def soak_layout(robots: int) -> list[tuple[tuple[float, float, float], tuple[float, float]]]:
+    """Each robot's (pose, offset): slots on a circle of radius 3 m around the leader, which
+    starts at (0, -12) heading 0; poses a little off their slots; every number to 6 decimals."""
+    out = []
     for i in range(robots):
         a = 2 * math.pi * i / robots
         ox, oy = 3.0 * math.sin(a), 3.0 * math.cos(a)
         px, py = ox + 0.6 * math.cos(3 * a), -12.0 + oy + 0.6 * math.sin(2 * a)
-        lines += ["", "[[robots]]", f"pose = [{px:.6f}, {py:.6f}, {0.3 * math.sin(5 * a):.6f}]", f"offset = [{ox:.6f}, {oy:.6f}]"]
-        if i == 0:
-            lines.append("pin = 1.0")
-    return "\n".join(lines) + "\n"
+        out.append(((_six(px), _six(py), _six(0.3 * math.sin(5 * a))), (_six(ox), _six(oy))))
+    return out
+
+
+def _six(x: float) -> float:
+    return float(f"{x:.6f}")
+
+
+def soak_scenario(robots: int, ticks: int, dt: float = 0.01) -> str:
+    """A ring of ``robots`` unicycles on a circle of radius 3 m around the paper's circle leader."""
+    return ring_scenario_text(soak_layout(robots), ticks * dt, dt=dt, name=f"soak-{robots}", seed=3,
+                              description=f"Soak: {robots} unicycles in a ring around the circle leader, {ticks} ticks.")
 
 
 def _processes(run_id: str) -> dict[str, psutil.Process]:
@@ -114,11 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     scenario.write_text(soak_scenario(args.robots, args.ticks))
     run_id = f"soak-{secrets.token_hex(4)}"
     listen = free_tcp_endpoint()
-    exe = Path(sys.executable).parent / "chatterfree"
-    cmd = ([str(exe)] if exe.exists() else [sys.executable, "-m", "chatterfree"]) + [
-        "run", str(scenario), "--out", str(out / "run"), "--run-id", run_id, "--listen", listen, "--quiet", "--no-figures"]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = CosimProcess(scenario, out / "run", "--quiet", "--no-figures", run_id=run_id, listen=listen)
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     first_k = last_k = None
@@ -135,12 +113,13 @@ def main(argv: list[str] | None = None) -> int:
                     continue
             if last_k is not None:
                 last = _rss(_processes(run_id))
-        stdout, _ = proc.communicate(timeout=max(600, args.ticks / 10))
+        result = proc.finish(max(600, args.ticks / 10))
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        proc.kill()
     wall = time.monotonic() - t0
-    summary = json.loads((out / "run" / "summary.json").read_text())
+    summary = result.summary
+    if summary is None:
+        raise RuntimeError(f"{out / 'run'}: no summary.json (exit code {result.exit_code}): {result.last_line()}")
     from mcap.reader import make_reader
 
     with open(out / "run" / "run.mcap", "rb") as f:
@@ -149,8 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     if s is None or stats is None:
         raise RuntimeError(f"{out / 'run' / 'run.mcap'}: no summary statistics (the log was not finished)")
     counts = {s.channels[cid].topic: c for cid, c in stats.channel_message_counts.items()}
-    print(stdout.strip())
-    print(f"\nsoak: {args.robots} robots, exit code {proc.returncode}, wall {wall:.1f} s, "
+    print((result.stdout + result.stderr).strip())
+    print(f"\nsoak: {args.robots} robots, exit code {result.exit_code}, wall {wall:.1f} s, "
           f"ticks {summary['ticks']} of {args.ticks}, {summary.get('ticks_per_s') or 0:.0f} ticks/s, "
           f"missed controls {summary['missed_controls']['count']}, faults {len(summary['faults'])}, "
           f"rejected {summary['rejected_messages']}, log_matches_world {summary['log_matches_world']}")
@@ -171,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     extra = sorted(set(counts) - set(exp) - {t for t in counts if t.startswith("/")})
     if extra:
         print(f"  unexpected wire topics: {extra}")
-    return 0 if proc.returncode == 0 and not bad else 1
+    return 0 if result.exit_code == 0 and not bad else 1
 
 
 if __name__ == "__main__":

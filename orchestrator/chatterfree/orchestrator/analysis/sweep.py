@@ -31,7 +31,6 @@ import multiprocessing
 import os
 import re
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -227,31 +226,19 @@ def run_task(text: str, engine: str) -> dict[str, Any]:
 
 
 def _run_cosim(text: str, ticks: int) -> dict[str, Any]:
-    """``chatterfree run`` (co-simulation, no MCAP, no figures) in a temporary directory."""
+    """``chatterfree run`` (co-simulation, no MCAP, no figures) in a temporary directory; a run
+    out of time or interrupted is stopped (its launcher stops the swarm) and raises."""
+    from chatterfree.orchestrator.launch.harness import run_cosim
+
     with tempfile.TemporaryDirectory(prefix="chatterfree-sweep-") as tmp:
         path = Path(tmp) / "scenario.toml"
         path.write_text(text)
-        out = Path(tmp) / "out"
-        cmd = [sys.executable, "-m", "chatterfree", "run", str(path), "--engine", "cosim", "--out", str(out),
-               "--no-record", "--no-figures", "--quiet"]
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        try:
-            _, err = proc.communicate(timeout=COSIM_TIMEOUT_S + 0.05 * ticks)
-        except BaseException:
-            # interrupted or out of time: the launcher stops its swarm on SIGTERM
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=20.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5.0)
-            raise
-        summary_path = out / "summary.json"
-        if not summary_path.exists():
-            tail = (err or "").strip().splitlines()[-1:] or ["no output"]
-            raise RuntimeError(f"chatterfree run exited {proc.returncode} without a summary: {tail[0]}")
-        summary: dict[str, Any] = json.loads(summary_path.read_text())
-        summary["exit_code"] = proc.returncode
+        res = run_cosim(path, Path(tmp) / "out", "--engine", "cosim", "--no-record", "--no-figures", "--quiet",
+                        timeout=COSIM_TIMEOUT_S + 0.05 * ticks)
+        if res.summary is None:
+            raise RuntimeError(f"chatterfree run exited {res.exit_code} without a summary: {res.last_line()}")
+        summary = res.summary
+        summary["exit_code"] = res.exit_code
         return summary
 
 

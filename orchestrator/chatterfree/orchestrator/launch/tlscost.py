@@ -10,23 +10,19 @@ log is written, so that the transport is what differs). A benchmark, never a tes
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
-import sys
 from pathlib import Path
 
-from chatterfree.orchestrator.analysis.bench import ring_scenario_toml
+from chatterfree.orchestrator.analysis.benchcosim import ring_scenario_toml
+
+from .harness import run_cosim
 
 
 def run_once(toml: Path, out: Path, secure: bool) -> dict:
-    cmd = [sys.executable, "-m", "chatterfree", "run", str(toml), "--out", str(out), "--quiet", "--no-figures", "--no-record"]
-    if secure:
-        cmd.append("--secure")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-    return {"secure": secure, "exit_code": proc.returncode, "ticks_per_s": summary.get("ticks_per_s"),
+    res = run_cosim(toml, out, "--quiet", "--no-figures", "--no-record", *(["--secure"] if secure else []), timeout=1800)
+    summary = res.summary or {}
+    return {"secure": secure, "exit_code": res.exit_code, "ticks_per_s": summary.get("ticks_per_s"),
             "missed": (summary.get("missed_controls") or {}).get("count"), "hash": summary.get("trajectory_sha256"),
             "load_1min": os.getloadavg()[0]}
 
