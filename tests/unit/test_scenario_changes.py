@@ -10,7 +10,7 @@ from chatterfree.consensus.engine import run_inproc
 from chatterfree.consensus.scenario import ScenarioError, builtin_text, load_scenario, parse_key, parse_scenario, with_changes
 from chatterfree.consensus.scenariobuild import ring_edges, ring_scenario_text, scenario_text
 from chatterfree.consensus.trace import trajectory_sha256
-from chatterfree.orchestrator.analysis.sweep import parse_set, plan_runs
+from chatterfree.orchestrator.analysis.sweepgrid import parse_set, plan_runs
 from chatterfree.runtime.exits import UsageError
 
 
