@@ -15,11 +15,12 @@ import pytest
 
 from chatterfree.orchestrator import cli
 from chatterfree.orchestrator.launch.compose import compose_document, compose_text, substitute_env
-from chatterfree.orchestrator.launch.plan import plan
+from chatterfree.orchestrator.launch.plan import Service, plan
+from chatterfree.orchestrator.launch.swarm import Swarm
 from chatterfree.runtime import exits
 from chatterfree.transport.session import free_tcp_endpoint
 from support.procs import chatterfree_cmd
-from support.swarm import CLI, inproc_hash, run_cli, run_services, write_short_scenario
+from support.swarm import inproc_hash, run_cli, write_short_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"
@@ -95,10 +96,9 @@ def test_serve_listens_on_loopback_by_default():
 
 
 # ---------------------------------------------------------------------------- serve, on loopback
-def services(sc: Path, tmp_path: Path, run: str) -> list[tuple[str, list[str]]]:
+def services(sc: Path, tmp_path: Path, run: str) -> list[Service]:
     ep = free_tcp_endpoint()
-    return [(s.name, list(s.argv)) for s in plan(str(sc), 4, run=run, connect=ep, listen=ep, out=str(tmp_path / "out"),
-                                                startup_timeout=60, figures=False)]
+    return plan(str(sc), 4, run=run, connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=60, figures=False)
 
 
 @pytest.mark.integration
@@ -106,7 +106,13 @@ def services(sc: Path, tmp_path: Path, run: str) -> list[tuple[str, list[str]]]:
 def test_serve_runs_a_swarm_started_elsewhere(tmp_path):
     sc = write_short_scenario(tmp_path / "paper-short.toml", duration=5.0)
     expected = inproc_hash(sc, tmp_path)
-    codes, logs = run_services(services(sc, tmp_path, "serve-t1"), tmp_path, timeout=180)
+    swarm = Swarm(tmp_path)
+    try:
+        swarm.start(services(sc, tmp_path, "serve-t1"))
+        codes = swarm.wait(180)
+    finally:
+        swarm.kill()
+    logs = swarm.logs()
     assert set(codes.values()) == {exits.OK}, (codes, logs)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["completed"] and summary["trajectory_sha256"] == expected
@@ -120,36 +126,27 @@ def test_a_killed_follower_restarted_like_compose_does_rejoins_and_serve_reports
     policy (the test plays docker's part): every service exits, the orchestrator's code is the
     run's, 3 (degraded), the robot rejoined, and nothing is left running."""
     sc = write_short_scenario(tmp_path / "paper-short.toml", duration=30.0)
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    cmds = dict(services(sc, tmp_path, "compose-t2"))
+    swarm = Swarm(tmp_path)
     restarts = 0
     try:
-        for name, argv in cmds.items():
-            with open(tmp_path / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen(CLI + argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        swarm.start(services(sc, tmp_path, "compose-t2"))
         # wait until the run is well under way, then kill follower 2 like a crash would
         end = time.monotonic() + 120
         while time.monotonic() < end and "world is up" not in (tmp_path / "orchestrator.log").read_text():
             time.sleep(0.1)
         time.sleep(3.0)
-        procs["follower-2"].send_signal(signal.SIGKILL)
+        swarm["follower-2"].send_signal(signal.SIGKILL)
         end = time.monotonic() + 240
         while time.monotonic() < end:
-            f2 = procs["follower-2"]
-            if f2.poll() not in (None, exits.OK) and procs["orchestrator"].poll() is None:
+            if swarm["follower-2"].poll() not in (None, exits.OK) and swarm["orchestrator"].poll() is None:
                 restarts += 1  # restart: on-failure
-                with open(tmp_path / f"follower-2.{restarts}.log", "wb") as log:
-                    procs["follower-2"] = subprocess.Popen(CLI + cmds["follower-2"], stdout=log, stderr=subprocess.STDOUT,
-                                                           stdin=subprocess.DEVNULL)
-            if all(p.poll() is not None for p in procs.values()):
+                swarm.restart("follower-2")
+            if not swarm.alive():
                 break
             time.sleep(0.1)
-        codes = {n: p.wait(timeout=30) for n, p in procs.items()}
+        codes = swarm.wait(30)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+        swarm.kill(10)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     print(f"\ncompose-style restart: {restarts} restart(s), codes {codes}, outages {summary['outages']}")
     assert restarts >= 1
@@ -166,26 +163,20 @@ def test_abort_on_container_exit_still_reports_the_runs_code(tmp_path):
     SIGTERM; the orchestrator, stopped while it waits for the recorder to leave, still exits with
     the run's code, not 5."""
     sc = write_short_scenario(tmp_path / "paper-short.toml", duration=5.0)
-    procs: dict[str, subprocess.Popen[bytes]] = {}
+    swarm = Swarm(tmp_path)
     try:
-        for name, argv in services(sc, tmp_path, "compose-t3"):
-            with open(tmp_path / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen(CLI + argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        swarm.start(services(sc, tmp_path, "compose-t3"))
         end = time.monotonic() + 200
         first = None
         while time.monotonic() < end and first is None:
-            first = next((n for n, p in procs.items() if p.poll() is not None), None)
+            first = next((n for n, c in swarm.codes().items() if c is not None), None)
             time.sleep(0.02)
         assert first is not None and first != "orchestrator", first
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        codes = {n: p.wait(timeout=30) for n, p in procs.items()}
+        for p in swarm.alive():
+            p.send_signal(signal.SIGTERM)
+        codes = swarm.wait(30)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+        swarm.kill(10)
     log = (tmp_path / "orchestrator.log").read_text()
     print(f"\nfirst to exit: {first} ({codes[first]}); orchestrator {codes['orchestrator']}")
     assert codes[first] == exits.OK and codes["orchestrator"] == exits.OK, (codes, log[-800:])

@@ -14,12 +14,12 @@ unimpaired robots measured in the same run, and the other robots are unaffected.
   same measurement runs on kernels without netem.
 
 Everything named ``cfdl-*`` is created and removed here (and left-overs of a crashed run
-before starting); a lock file keeps two test sessions from sharing the names.
+before starting); a lock file keeps two test sessions from sharing the names
+(tests/support/netns.py).
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import shutil
@@ -30,13 +30,11 @@ from pathlib import Path
 import pytest
 
 from chatterfree.orchestrator.launch.plan import plan
-from support.secure import Swarm
+from chatterfree.orchestrator.launch.swarm import Swarm
+from support.netns import Network, ip, unusable
 from support.swarm import write_short_scenario
 
-PREFIX = "cfdl-"
-BRIDGE_NS = "cfdl-br"
-SUBNET = "10.97.0"
-LOCK = Path("/tmp/chatterfree-test-netem.lock")
+NET = Network("cfdl-", "10.97.0", Path("/tmp/chatterfree-test-netem.lock"))
 ONE_WAY_MS, JITTER_MS = 20.0, 5.0
 IMPAIRED = 2  # the follower whose link is impaired
 TOLERANCE_MS = 6.0  # "within a few ms": |median age - (2 one-way + floor)|
@@ -47,72 +45,32 @@ def _run(*cmd: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     return subprocess.run(list(cmd), capture_output=True, text=True, timeout=30, check=check)
 
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return _run("ip", *args, check=check)
-
-
-def _netns_unusable() -> str | None:
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    if shutil.which("ip") is None:
-        return "iproute2 (`ip`) is not installed"
-    res = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=30)
-    return None if res.returncode == 0 else f"`ip netns` is unavailable: {res.stderr.strip()}"
-
-
 def _netem_unusable() -> str | None:
     """Why ``tc qdisc add ... netem`` cannot run here (tried on the loopback of a scratch namespace)."""
-    why = _netns_unusable()
+    why = unusable()
     if why is not None:
         return why
     if shutil.which("tc") is None:
         return "iproute2's `tc` is not installed"
-    probe = f"{PREFIX}probe"
-    _ip("netns", "del", probe, check=False)
+    probe = f"{NET.prefix}probe"
+    ip("netns", "del", probe, check=False)
     try:
-        _ip("netns", "add", probe)
-        res = _ip("netns", "exec", probe, "tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms", check=False)
+        ip("netns", "add", probe)
+        res = NET.run(probe, "tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms", check=False)
         if res.returncode != 0:
             return f"the kernel has no netem qdisc (CONFIG_NET_SCH_NETEM): tc says {res.stderr.strip()!r}"
     finally:
-        _ip("netns", "del", probe, check=False)
+        ip("netns", "del", probe, check=False)
     return None
 
 
-pytestmark = [pytest.mark.integration, pytest.mark.skipif(_netns_unusable() is not None, reason=str(_netns_unusable()))]
+pytestmark = [pytest.mark.integration, pytest.mark.skipif(unusable() is not None, reason=str(unusable()))]
 
 
-def _ours(lines: str) -> list[str]:
-    return [ln.split()[0] for ln in lines.splitlines() if ln.strip() and ln.split()[0].startswith(PREFIX)]
-
-
-def _cleanup() -> None:
-    for ns in _ours(_ip("netns", "list", check=False).stdout):
-        _ip("netns", "del", ns, check=False)  # takes its veth ends, their peers and their qdiscs with it
-    for line in _ip("-o", "link", "show", check=False).stdout.splitlines():
-        parts = line.split(":")
-        if len(parts) > 1 and parts[1].strip().split("@")[0].startswith(PREFIX):
-            _ip("link", "del", parts[1].strip().split("@")[0], check=False)
-
-
-def _build(hosts: list[tuple[str, str]]) -> None:
-    """hosts: [(namespace, address)], host idx's veth is eth0 in it and cfdl-b<idx> on the bridge."""
-    _ip("netns", "add", BRIDGE_NS)
-    _ip("netns", "exec", BRIDGE_NS, "ip", "link", "set", "lo", "up")
-    _ip("netns", "exec", BRIDGE_NS, "ip", "link", "add", "br0", "type", "bridge")
-    _ip("netns", "exec", BRIDGE_NS, "ip", "link", "set", "br0", "up")
-    for idx, (ns, addr) in enumerate(hosts):
-        host_end, bridge_end = f"{PREFIX}h{idx}", f"{PREFIX}b{idx}"
-        _ip("netns", "add", ns)
-        _ip("link", "add", host_end, "type", "veth", "peer", "name", bridge_end)
-        _ip("link", "set", host_end, "netns", ns)
-        _ip("link", "set", bridge_end, "netns", BRIDGE_NS)
-        _ip("netns", "exec", BRIDGE_NS, "ip", "link", "set", bridge_end, "master", "br0")
-        _ip("netns", "exec", BRIDGE_NS, "ip", "link", "set", bridge_end, "up")
-        _ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
-        _ip("netns", "exec", ns, "ip", "link", "set", host_end, "name", "eth0")
-        _ip("netns", "exec", ns, "ip", "addr", "add", f"{addr}/24", "dev", "eth0")
-        _ip("netns", "exec", ns, "ip", "link", "set", "eth0", "up")
+@pytest.fixture
+def net():
+    with NET.session() as network:
+        yield network
 
 
 def netem(ns: str, dev: str, *, delay_ms: float, jitter_ms: float = 0.0, loss_pct: float = 0.0) -> None:
@@ -122,30 +80,17 @@ def netem(ns: str, dev: str, *, delay_ms: float, jitter_ms: float = 0.0, loss_pc
         args.append(f"{jitter_ms:g}ms")
     if loss_pct:
         args += ["loss", f"{loss_pct:g}%"]
-    _ip("netns", "exec", ns, *args)
+    NET.run(ns, *args)
 
 
-@pytest.fixture
-def netns_lock():
-    with open(LOCK, "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pytest.skip(f"another test session holds {LOCK} (its namespaces are in use)")
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def run_across_hosts(tmp_path: Path, impair: str) -> dict:
+def run_across_hosts(tmp_path: Path, net: Network, impair: str) -> dict:
     """`paper` (DURATION_S) in real time, one namespace per process, follower IMPAIRED's link
     impaired by ``impair`` ("netem" or "relay"); returns summary.json."""
     sc = write_short_scenario(tmp_path / "paper.toml", duration=DURATION_S)
-    router_ip = f"{SUBNET}.1"
+    router_ip = net.address(0)
     services = plan(str(sc), 4, run="netem-t", connect=f"tcp/{router_ip}:7447", listen="tcp/0.0.0.0:7447",
                     out=str(tmp_path / "out"), startup_timeout=60, figures=False, insecure=True, realtime={"speed": 1.0})
-    hosts = [(f"{PREFIX}{s.name}", f"{SUBNET}.{i + 1}") for i, s in enumerate(services)]
+    hosts = [(f"{net.prefix}{s.name}", net.address(i)) for i, s in enumerate(services)]
     assert services[0].name == "orchestrator" and hosts[0][1] == router_ip
     target = next(i for i, s in enumerate(services) if s.name == f"follower-{IMPAIRED}")
     if impair == "relay":  # follower IMPAIRED dials the relay on its own host's loopback
@@ -153,32 +98,31 @@ def run_across_hosts(tmp_path: Path, impair: str) -> dict:
         services[target] = type(services[target])(services[target].name, services[target].role, services[target].id, argv)
     swarm = Swarm(tmp_path)
     relay = None
-    _cleanup()
     try:
-        _build(hosts)
+        net.build(hosts)
         ns = hosts[target][0]
         if impair == "netem":  # both directions: the host's egress and the bridge's egress towards it
             netem(ns, "eth0", delay_ms=ONE_WAY_MS, jitter_ms=JITTER_MS)
-            netem(BRIDGE_NS, f"{PREFIX}b{target}", delay_ms=ONE_WAY_MS, jitter_ms=JITTER_MS)
-            shown = _ip("netns", "exec", ns, "tc", "qdisc", "show", "dev", "eth0").stdout
+            netem(net.bridge, f"{net.prefix}b{target}", delay_ms=ONE_WAY_MS, jitter_ms=JITTER_MS)
+            shown = net.run(ns, "tc", "qdisc", "show", "dev", "eth0").stdout
             assert "netem" in shown and f"delay {ONE_WAY_MS:g}ms" in shown.replace(".0ms", "ms"), shown
         else:
             support = str(Path(__file__).resolve().parents[1])
-            relay = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "support.delayrelay", "--listen",
+            relay = subprocess.Popen([*net.exec(ns), sys.executable, "-m", "support.delayrelay", "--listen",
                                       "127.0.0.1:7447", "--to", f"{router_ip}:7447", "--delay-ms", f"{ONE_WAY_MS:g}",
                                       "--jitter-ms", f"{JITTER_MS:g}", "--seconds", "200"],
                                      env={**os.environ, "PYTHONPATH": support}, stdout=subprocess.DEVNULL,
                                      stderr=open(tmp_path / "relay.log", "wb"))
         for svc, (host, _addr) in zip(services, hosts):
-            swarm.start(svc, prefix=["ip", "netns", "exec", host])
+            swarm.spawn(svc, prefix=net.exec(host))
         codes = swarm.wait(180)
     finally:
         swarm.kill()
         if relay is not None:
             relay.kill()
             relay.wait(10)
-        _cleanup()
-    assert _ours(_ip("netns", "list", check=False).stdout) == []
+        net.cleanup()
+    assert net.ours() == []
     assert "netem" not in _run("tc", "qdisc", "show", check=False).stdout  # nothing was ever added outside the namespaces
     logs = swarm.logs()
     assert all(c == 0 for c in codes.values()), (codes, logs)
@@ -205,16 +149,16 @@ def check_ages(summary: dict) -> tuple[float, dict[int, float]]:
 
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(_netem_unusable() is not None, reason=str(_netem_unusable()))
-def test_netem_delay_shows_in_the_control_age(tmp_path, netns_lock):
-    summary = run_across_hosts(tmp_path, "netem")
+def test_netem_delay_shows_in_the_control_age(tmp_path, net):
+    summary = run_across_hosts(tmp_path, net, "netem")
     floor, medians = check_ages(summary)
     print(f"netem {ONE_WAY_MS:g} ms +- {JITTER_MS:g} ms on follower {IMPAIRED}: median control age {medians}, floor {floor:.2f} ms, "
           f"final formation error {summary['final_formation_error']:.3g} m")
 
 
 @pytest.mark.timeout(300)
-def test_relay_delay_shows_in_the_control_age(tmp_path, netns_lock):
-    summary = run_across_hosts(tmp_path, "relay")
+def test_relay_delay_shows_in_the_control_age(tmp_path, net):
+    summary = run_across_hosts(tmp_path, net, "relay")
     floor, medians = check_ages(summary)
     print(f"relay {ONE_WAY_MS:g} ms +- {JITTER_MS:g} ms on follower {IMPAIRED}: median control age {medians}, floor {floor:.2f} ms, "
           f"final formation error {summary['final_formation_error']:.3g} m")

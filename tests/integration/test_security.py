@@ -20,9 +20,10 @@ import zenoh
 
 from chatterfree.orchestrator.launch.plan import plan
 from chatterfree.orchestrator.launch.security import write_credentials
+from chatterfree.orchestrator.launch.swarm import Swarm
 from chatterfree.transport import keys, wire
 from chatterfree.transport.session import SecureIdentity, TransportError, open_session
-from support.secure import Swarm, client, credentials, tls_endpoint
+from support.secure import client, credentials, tls_endpoint
 from support.swarm import inproc_hash, run_cli
 
 pytestmark = pytest.mark.integration
@@ -30,9 +31,14 @@ pytestmark = pytest.mark.integration
 ROBOTS = 4  # the paper's followers
 
 
-def _serve_plan(scenario: Path, run: str, ep: str, out: Path, creds: Path):
-    return plan(str(scenario), ROBOTS, run=run, connect=ep, listen=ep, out=str(out), startup_timeout=60,
-                figures=False, secure=str(creds))
+def _secure_swarm(scenario: Path, run: str, tmp_path: Path) -> tuple[str, Path, list, Swarm]:
+    """The endpoint, the credentials, the plan of ``chatterfree serve`` with every process's own
+    ``--secure`` directory, and the swarm (not started) of one secure run."""
+    ep = tls_endpoint()
+    creds = credentials(tmp_path / "creds", run, ROBOTS)
+    services = plan(str(scenario), ROBOTS, run=run, connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=60,
+                    figures=False, secure=str(creds))
+    return ep, creds, services, Swarm(tmp_path)
 
 
 class Collector:
@@ -96,13 +102,11 @@ def test_impostor_with_follower_2_certificate_and_a_viewer(tmp_path, short_scena
     a viewer reads every key and nothing it publishes, serves or declares reaches anyone."""
     sc = short_scenario(duration=20.0)
     expected = inproc_hash(sc, tmp_path)
-    run, ep = "sec-impostor", tls_endpoint()
-    creds = credentials(tmp_path / "creds", run, ROBOTS)
-    services = _serve_plan(sc, run, ep, tmp_path / "out", creds)
-    swarm = Swarm(tmp_path)
+    run = "sec-impostor"
+    ep, creds, services, swarm = _secure_swarm(sc, run, tmp_path)
     links = []
     try:
-        swarm.start(services[0])  # serve: the router
+        swarm.spawn(services[0])  # serve: the router
         watcher = client(ep, run, creds / "viewer", open_timeout=30)
         links.append(watcher)
         seen = Collector(watcher.session, keys.all_keys(run))
@@ -119,8 +123,7 @@ def test_impostor_with_follower_2_certificate_and_a_viewer(tmp_path, short_scena
         forger.serve(keys.scenario(run), lambda: marker)
         forger.declare_token(keys.alive(run, "follower", 1, forger.zid))
         assert watcher.query(keys.scenario(run), 10.0) not in (None, marker)  # the orchestrator's own answer
-        for svc in services[1:]:
-            swarm.start(svc)
+        swarm.start(services[1:])
         assert clocks.wait(lambda s: _clock_k(s, run) >= 10, 120), swarm.logs()
         forged: list[bytes] = []
         for _round in range(5):
@@ -208,18 +211,15 @@ def test_no_certificate_or_another_ca_cannot_connect(tmp_path):
 @pytest.mark.timeout(300)
 def test_operator_injects_and_a_follower_certificate_cannot(tmp_path, short_scenario):
     sc = short_scenario(duration=40.0)
-    run, ep = "sec-inject", tls_endpoint()
-    creds = credentials(tmp_path / "creds", run, ROBOTS)
-    services = _serve_plan(sc, run, ep, tmp_path / "out", creds)
-    swarm = Swarm(tmp_path)
+    run = "sec-inject"
+    ep, creds, services, swarm = _secure_swarm(sc, run, tmp_path)
     links = []
     try:
-        swarm.start(services[0])
+        swarm.spawn(services[0])
         watcher = client(ep, run, creds / "viewer", open_timeout=30)
         links.append(watcher)
         seen = Collector(watcher.session, keys.all_keys(run))
-        for svc in services[1:]:
-            swarm.start(svc)
+        swarm.start(services[1:])
         assert seen.wait(lambda s: _clock_k(s, run) >= 20, 120), swarm.logs()
         follower1 = client(ep, run, creds / "follower-1")
         links.append(follower1)

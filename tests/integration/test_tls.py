@@ -12,19 +12,17 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from chatterfree.orchestrator.launch.plan import plan
+from chatterfree.orchestrator.launch.swarm import Swarm
 from chatterfree.transport import keys
 from chatterfree.transport.link import Link
 from chatterfree.transport.session import TransportError, free_tcp_endpoint, open_session
-from support.swarm import run_services
-
-CF = [sys.executable, "-m", "chatterfree"]
+from support.swarm import inproc_hash
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
 
@@ -78,25 +76,20 @@ def tls_endpoint() -> str:
     return "tls/" + free_tcp_endpoint().split("/", 1)[1]
 
 
-def short_scenario(tmp_path: Path, duration: float = 5.0) -> Path:
-    text = subprocess.run(CF + ["show", "paper"], check=True, capture_output=True, text=True, timeout=60).stdout
-    lines = [f"duration = {duration}" if line.startswith("duration =") else line for line in text.splitlines()]
-    path = tmp_path / "paper-short.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 @pytest.mark.integration
 @pytest.mark.timeout(180)
-def test_swarm_over_mtls_matches_inproc(tmp_path, pki):
-    sc = short_scenario(tmp_path)
-    subprocess.run(CF + ["run", str(sc), "--engine", "inproc", "--no-figures", "--out", str(tmp_path / "inproc")],
-                   check=True, capture_output=True, timeout=120)
-    expected = json.loads((tmp_path / "inproc" / "summary.json").read_text())["trajectory_sha256"]
+def test_swarm_over_mtls_matches_inproc(tmp_path, pki, short_scenario):
+    sc = short_scenario(duration=5.0)
+    expected = inproc_hash(sc, tmp_path)
     ep = tls_endpoint()
-    cmds = [(s.name, list(s.argv)) for s in plan(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"),
-                                                 startup_timeout=60, zenoh_config=pki["good"], figures=False)]
-    codes, logs = run_services(cmds, tmp_path, timeout=120)
+    swarm = Swarm(tmp_path)
+    try:
+        swarm.start(plan(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=60,
+                         zenoh_config=pki["good"], figures=False))
+        codes = swarm.wait(120)
+    finally:
+        swarm.kill()
+    logs = swarm.logs()
     assert all(c == 0 for c in codes.values()), (codes, logs)
     assert f"as router on {ep}" in logs["orchestrator"]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())

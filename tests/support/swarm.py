@@ -11,7 +11,6 @@ import secrets
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import psutil
@@ -48,28 +47,6 @@ def inproc(scenario: str, out: Path) -> dict:
     r = run_cli(["run", scenario, "--engine", "inproc", "--out", str(out), "--quiet", "--no-figures"])
     assert r.returncode == 0, r.stderr
     return json.loads((out / "summary.json").read_text())
-
-
-def run_services(cmds, log_dir: Path, timeout: float, prefix: list[str] | None = None) -> tuple[dict, dict]:
-    """Start each (name, argv) service as its own process, wait for
-    all within ``timeout`` s, kill what is left; returns (exit codes, log tails) by name."""
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        for name, argv in cmds:
-            with open(log_dir / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen((prefix or []) + CLI + argv,
-                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        end = time.monotonic() + timeout
-        for p in procs.values():
-            p.wait(timeout=max(1.0, end - time.monotonic()))
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-    codes = {n: p.returncode for n, p in procs.items()}
-    logs = {n: (log_dir / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
-    return codes, logs
 
 
 # ---------------------------------------------------------------------- scenarios

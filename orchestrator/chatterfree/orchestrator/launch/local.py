@@ -1,8 +1,10 @@
 """``chatterfree run --engine cosim``: spawn the run's processes here and watch them.
 
 The processes are those of :func:`.plan.plan` with the world as the run's Zenoh router, on
-loopback at a free port unless ``--listen`` says otherwise. The orchestrator connects to the
-world as a client, serves the run config, shows progress, stops everything at the end or on
+loopback at a free port unless ``--listen`` says otherwise, started by the launcher
+(:class:`.swarm.Swarm`). The orchestrator connects to the world as a client, serves the run
+config, and watches the run with a role on the one loop (:class:`.watch.RunWatch`: progress,
+the start-up report, the children's exits); it stops everything at the end or on
 SIGINT/SIGTERM (the world first), and completes summary.json with each process's pid and
 exit code. If the recorder left no summary, the fallback summary says why.
 
@@ -14,13 +16,11 @@ run ends, and the CA's key was never written, so nothing of a finished run can b
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import secrets
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -33,14 +33,16 @@ from chatterfree.runtime import exits
 from chatterfree.runtime.exits import RunAborted, UsageError
 from chatterfree.runtime.files import write_json
 from chatterfree.runtime.process import encode_run_config
+from chatterfree.runtime.role import run
 from chatterfree.transport import keys, wire
-from chatterfree.transport.link import PUT, Link
+from chatterfree.transport.link import Link
 from chatterfree.transport.session import SecureIdentity, TransportError, build_config, free_tcp_endpoint, open_session
 
-from .plan import Service, plan
+from .plan import plan
 from .security import check_endpoints, check_listen, write_credentials
+from .swarm import Swarm
+from .watch import RunWatch, StartupReport, WatchConfig, declare
 
-GRACE_S = 5.0  # how long children get to exit after the world, or after SIGTERM
 PROCESS_MB = 60.0  # resident memory of one role process, measured here (54-56 MB each)
 
 
@@ -66,16 +68,6 @@ def check_capacity(robots: int, *, max_robots: int | None = None) -> None:
         raise UsageError(f"{robots} robots need {robots + 4} processes, about {need:.1f} GB of memory ({have} available); "
                          f"this machine takes at most {max(cap, 0)} robots in a co-simulation "
                          "(use --engine inproc, or --max-robots N to override)")
-RECORDER_GRACE_S = 60.0  # the recorder also writes the viewer channels and the figures
-
-
-def _die_with_parent() -> None:
-    """Child side: SIGTERM when the orchestrator dies, so no process is left behind."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def client_endpoint(listen: str) -> str:
@@ -85,60 +77,6 @@ def client_endpoint(listen: str) -> str:
     if host in ("0.0.0.0", "[::]", "::"):
         host = "127.0.0.1"
     return f"{proto}/{host}:{port}"
-
-
-class Swarm:
-    """The child processes of one run, started with :meth:`start`."""
-
-    def __init__(self, log_dir: Path, python: str = sys.executable, env: dict[str, str] | None = None) -> None:
-        self.procs: list[tuple[Service, subprocess.Popen[bytes]]] = []
-        log_dir.mkdir(parents=True, exist_ok=True)
-        self.log_dir, self.python, self.env = log_dir, python, env
-
-    def start(self, services: list[Service]) -> None:
-        for svc in services:
-            with open(self.log_dir / f"{svc.name}.log", "wb") as log:
-                proc = subprocess.Popen([self.python, "-m", "chatterfree", *svc.argv], stdin=subprocess.DEVNULL, stdout=log,
-                                        stderr=subprocess.STDOUT, preexec_fn=_die_with_parent, close_fds=True, env=self.env)
-            self.procs.append((svc, proc))
-
-    def get(self, role: str) -> subprocess.Popen[bytes]:
-        return next(p for s, p in self.procs if s.role == role)
-
-    def alive(self) -> list[subprocess.Popen[bytes]]:
-        return [p for _s, p in self.procs if p.poll() is None]
-
-    def terminate(self, grace: float = GRACE_S) -> None:
-        """SIGTERM the world first (it ends the run with done = interrupted, which the others
-        then see), then everyone; SIGKILL whatever is left after ``grace`` seconds."""
-        end = time.monotonic() + grace
-        world = self.get("world")
-        if world.poll() is None:
-            world.send_signal(signal.SIGTERM)
-            first = min(end, time.monotonic() + 1.5)
-            while world.poll() is None and time.monotonic() < first:
-                time.sleep(0.02)
-        for p in self.alive():
-            p.send_signal(signal.SIGTERM)
-        while self.alive() and time.monotonic() < end:
-            time.sleep(0.02)
-        for p in self.alive():
-            p.kill()
-        for _s, p in self.procs:
-            try:
-                p.wait(timeout=grace)
-            except subprocess.TimeoutExpired:
-                pass
-
-    def report(self) -> list[dict[str, Any]]:
-        return [{"role": s.role, "id": s.id, "pid": p.pid, "exit_code": p.returncode} for s, p in self.procs]
-
-    def last_line(self, name: str) -> str:
-        try:
-            lines = (self.log_dir / f"{name}.log").read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return lines[-1][:300] if lines else ""
 
 
 def child_env(sc: Scenario) -> dict[str, str] | None:
@@ -222,37 +160,10 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
         link = Link(_connect_to_world(swarm, endpoint, zenoh_config, startup_timeout, orchestrator), run_id)
         swarm.start([s for s in services if s.role != "world"])
         link.serve(keys.scenario(run_id), lambda: config)
-        link.channel(keys.clock(run_id), "clock", capacity=4, ring=True)
-        link.watch_liveliness(keys.alive_prefix(run_id), "alive", history=True)
-        world, recorder = swarm.get("world"), swarm.get("record")
-        world_exit_at = None
-        startup = StartupReport(services, say, time.monotonic())
-        while True:
-            if interrupted:
-                break
-            item = link.recv("clock", time.monotonic() + 0.05)
-            while item is not None:
-                if item.tag == "clock":
-                    startup.started()
-                    if progress is not None:
-                        progress(_tick_of(item.payload) + 1)
-                else:
-                    startup.token(run_id, item.key, item.payload == PUT)
-                item = link.poll()
-            startup.tell(time.monotonic())
-            if world.poll() is not None and world_exit_at is None:
-                world_exit_at = time.monotonic()
-                if world.returncode not in (exits.OK, exits.DEGRADED):
-                    break  # the world (the run's router) ended the run badly: nothing else can finish
-            if recorder.poll() is not None and world.poll() is None:
-                time.sleep(0.2)  # the world ends the run on the recorder's lost token; give it a moment
-            if not swarm.alive():
-                break
-            if world_exit_at is not None:
-                late = time.monotonic() - world_exit_at
-                others = [p for p in swarm.alive() if p is not recorder]
-                if (others and late > GRACE_S) or late > RECORDER_GRACE_S:
-                    break
+        watch = RunWatch(WatchConfig(run_id), swarm, StartupReport(services, say, time.monotonic()), link, wire.NO_CTX,
+                         progress=progress)
+        declare(link, watch.subscriptions())
+        run(watch, link.recv, link.drain, link.take_all, lambda: interrupted)
         swarm.terminate()
     finally:
         if swarm is not None and swarm.alive():
@@ -302,43 +213,6 @@ def _delete_private_keys(creds: Path) -> None:
             key.unlink()
         except OSError as exc:
             print(f"chatterfree run: cannot delete {key}: {exc.strerror or exc}", file=sys.stderr)
-
-
-class StartupReport:
-    """Tells the user, after a second of silence and then every few seconds, how many of the
-    run's processes are up and which ones it still waits for, until the first tick."""
-
-    def __init__(self, services: list[Service], say: Callable[[str], None] | None, t0: float) -> None:
-        self.expected = {(s.role, s.id) for s in services if s.role in ("world", "leader", "follower", "record")}
-        self.up: set[tuple[str, int]] = set()
-        self.say, self.t0, self.next = say, t0, t0 + 1.0
-        self.running = False
-
-    def token(self, run: str, key: str, present: bool) -> None:
-        parsed = keys.parse_alive(run, key)
-        if parsed is not None:
-            (self.up.add if present else self.up.discard)((parsed[0], parsed[1]))
-
-    def started(self) -> None:
-        if not self.running and self.say is not None and time.monotonic() > self.t0 + 1.0:
-            self.say(f"all {len(self.expected)} processes ready after {time.monotonic() - self.t0:.1f} s; running")
-        self.running = True
-
-    def tell(self, now: float) -> None:
-        if self.running or self.say is None or now < self.next:
-            return
-        self.next = now + 3.0
-        missing = sorted(f"{r}/{i}" for r, i in self.expected - self.up)
-        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
-        self.say(f"starting: {len(self.expected & self.up)}/{len(self.expected)} processes ready after {now - self.t0:.1f} s"
-                 + (f"; waiting for {shown}" if missing else "; waiting for the leader's first reference"))
-
-
-def _tick_of(payload: bytes) -> int:
-    try:
-        return wire.decode(payload, wire.Clock).k
-    except wire.WireError:
-        return 0
 
 
 def exit_code(summary: dict[str, Any], procs: list[dict[str, Any]], interrupted: bool) -> int:
