@@ -12,6 +12,8 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 from mcap.reader import make_reader
@@ -34,15 +36,21 @@ def wire_msgs(path, kind: type[wire.Message]) -> list:
     return [wire.decode(p, kind) for topic, _t, p in run.log.wire if topic == kind.KIND]
 
 
+@contextmanager
+def under_way(run, tick: int) -> Iterator[Intruder]:
+    """An Intruder following ``run`` once its clock has reached ``tick`` (90 s at most)."""
+    with Intruder(run.endpoint, run.run_id) as spy:
+        spy.wait_tick(tick, timeout=90)
+        yield spy
+
+
 def follower_cmd(run, i: int, *extra: str) -> list[str]:
     return chatterfree_cmd() + ["follower", "--run", run.run_id, "--connect", run.endpoint, "--id", str(i), *extra]
 
 
 def test_follower_sigkill_stops_the_robot_and_the_run_goes_on(short_scenario, cosim):
-    sc = short_scenario(duration=8.0)
-    run = cosim(sc)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(200, timeout=90)
+    run = cosim(short_scenario(duration=8.0))
+    with under_way(run, 200) as spy:
         k_kill = spy.current_tick()
         os.kill(role_pid(run.run_id, "follower", 2), signal.SIGKILL)
         code = run.wait(120)
@@ -68,11 +76,9 @@ def test_a_robot_that_comes_back_rejoins(how, short_scenario, cosim, tmp_path):
     """Kill follower 2 at t ~ 3 s and start a replacement, or stop it 3 s and continue it: the
     summary shows the outage and the rejoin, robot 2 converges, the run is degraded (exit 3).
     The robot stands still while it is out, so it rejoins far behind: the full 60 s of paper."""
-    sc = short_scenario(duration=60.0)
-    run = cosim(sc, deadline=2.0)  # below the 3 s stop, far above a loaded machine's scheduling delay
+    run = cosim(short_scenario(duration=60.0), deadline=2.0)  # below the 3 s stop, far above a loaded machine's scheduling delay
     replacement = None
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(300, timeout=90)
+    with under_way(run, 300) as spy:
         pid = role_pid(run.run_id, "follower", 2)
         k_out = spy.current_tick()
         if how == "sigkill_and_replace":
@@ -109,8 +115,7 @@ def test_a_second_controller_for_a_robot_is_refused(short_scenario, cosim, tmp_p
     been refused the run is interrupted, and the ticks it did equal the in-process run's."""
     sc = short_scenario(duration=600.0)
     run = cosim(sc)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(100, timeout=90)
+    with under_way(run, 100):
         dup = subprocess.run(follower_cmd(run, 2), capture_output=True, text=True, timeout=120)
         run.proc.send_signal(signal.SIGINT)
         code = run.wait(60)
@@ -128,10 +133,8 @@ def test_a_second_controller_for_a_robot_is_refused(short_scenario, cosim, tmp_p
 
 @pytest.mark.parametrize("role", ["leader", "world", "record"])
 def test_core_process_sigkill_aborts_everything(role, short_scenario, cosim):
-    sc = short_scenario(duration=30.0)
-    run = cosim(sc)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(1, timeout=90)
+    run = cosim(short_scenario(duration=30.0))
+    with under_way(run, 1) as spy:
         t_first = time.monotonic()
         spy.wait_tick(500, timeout=90)
         time.sleep(max(0.0, t_first + 2.5 - time.monotonic()))  # > 2 s of recording: closed chunks
@@ -158,10 +161,8 @@ def test_core_process_sigkill_aborts_everything(role, short_scenario, cosim):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_to_orchestrator_stops_everything(sig, short_scenario, cosim):
-    sc = short_scenario(duration=10.0)
-    run = cosim(sc)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(200, timeout=90)
+    run = cosim(short_scenario(duration=10.0))
+    with under_way(run, 200) as spy:
         k_sig = spy.current_tick()
         run.proc.send_signal(sig)
         left = wait_gone(run.run_id, 30.0, exclude=(run.proc.pid,))
@@ -178,10 +179,8 @@ def test_signal_to_orchestrator_stops_everything(sig, short_scenario, cosim):
 
 def test_orchestrator_sigkill_children_follow(short_scenario, cosim):
     """PR_SET_PDEATHSIG: a SIGKILLed orchestrator's children get SIGTERM and stop cleanly."""
-    sc = short_scenario(duration=10.0)
-    run = cosim(sc)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(200, timeout=90)
+    run = cosim(short_scenario(duration=10.0))
+    with under_way(run, 200):
         run.proc.kill()
         left = wait_gone(run.run_id, 30.0)
     assert not left, left
@@ -197,8 +196,7 @@ def test_a_paused_world_marks_nobody_dead(short_scenario, cosim, tmp_path):
     sc = short_scenario(duration=10.0)
     ref = inproc_hash(sc, tmp_path)
     run = cosim(sc, deadline=2.0)
-    with Intruder(run.endpoint, run.run_id) as spy:
-        spy.wait_tick(300, timeout=90)
+    with under_way(run, 300):
         pid = role_pid(run.run_id, "world")
         os.kill(pid, signal.SIGSTOP)
         time.sleep(3.0)

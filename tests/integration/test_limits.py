@@ -16,6 +16,7 @@ from chatterfree.consensus.scenario import load_scenario
 from chatterfree.recorder.runlog import load_run
 from chatterfree.runtime import exits
 from support.procs import chatterfree_cmd
+from support.swarm import wide_scenario
 
 pytestmark = pytest.mark.integration
 
@@ -53,13 +54,7 @@ def paper_with(tmp_path: Path, name: str, **changes: str) -> Path:
 
 
 def test_ten_thousand_robots(tmp_path):
-    lines = ["name = 'many'", "dt = 0.01", "duration = 1.0", "[graph]", "edges = []", "[law]", "kind = 'linear'",
-             "u1 = { alpha = 1.0, beta = 1.0 }", "u2 = { alpha = 1.0, beta = 1.0 }", "[leader]", "kind = 'circle'",
-             "radius = 12.0", "omega = 0.3"]
-    for i in range(10_000):
-        lines += ["[[robots]]", f"pose = [{i}.0, 0.0, 0.0]", "offset = [0.0, 0.0]", "pin = 1.0"]
-    path = tmp_path / "many.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path = wide_scenario(tmp_path / "many.toml", 10_000, name="many")
     code, _out, err, peak = run_measured(["run", str(path), "--out", str(tmp_path / "o")])
     one_line_refusal(code, err)
     assert "robots: expected at most 4096 robots" in err and peak < MAX_RSS_MB
@@ -67,13 +62,7 @@ def test_ten_thousand_robots(tmp_path):
 
 
 def test_a_swarm_larger_than_the_memory_is_refused_before_anything_starts(tmp_path):
-    lines = ["name = 'wide'", "dt = 0.01", "duration = 1.0", "[graph]", "edges = []", "[law]", "kind = 'linear'",
-             "u1 = { alpha = 1.0, beta = 1.0 }", "u2 = { alpha = 1.0, beta = 1.0 }", "[leader]", "kind = 'circle'",
-             "radius = 12.0", "omega = 0.3"]
-    for i in range(4000):
-        lines += ["[[robots]]", f"pose = [{i}.0, 0.0, 0.0]", "offset = [0.0, 0.0]", "pin = 1.0"]
-    path = tmp_path / "wide.toml"
-    path.write_text("\n".join(lines) + "\n")
+    path = wide_scenario(tmp_path / "wide.toml", 4000)
     code, _out, err, _peak = run_measured(["run", str(path), "--out", str(tmp_path / "o"), "--max-robots", "100"])
     one_line_refusal(code, err)
     assert "4000 robots need 4004 processes" in err and "--max-robots" in err

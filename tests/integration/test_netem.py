@@ -30,8 +30,7 @@ from pathlib import Path
 import pytest
 
 from chatterfree.orchestrator.launch.plan import plan
-from chatterfree.orchestrator.launch.swarm import Swarm
-from support.netns import Network, ip, unusable
+from support.netns import Network, fixture, ip, needs_netns, unusable
 from support.swarm import write_short_scenario
 
 NET = Network("cfdl-", "10.97.0", Path("/tmp/chatterfree-test-netem.lock"))
@@ -56,7 +55,7 @@ def _netem_unusable() -> str | None:
     ip("netns", "del", probe, check=False)
     try:
         ip("netns", "add", probe)
-        res = NET.run(probe, "tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms", check=False)
+        res = NET.inside(probe, "tc", "qdisc", "add", "dev", "lo", "root", "netem", "delay", "1ms", check=False)
         if res.returncode != 0:
             return f"the kernel has no netem qdisc (CONFIG_NET_SCH_NETEM): tc says {res.stderr.strip()!r}"
     finally:
@@ -64,13 +63,8 @@ def _netem_unusable() -> str | None:
     return None
 
 
-pytestmark = [pytest.mark.integration, pytest.mark.skipif(unusable() is not None, reason=str(unusable()))]
-
-
-@pytest.fixture
-def net():
-    with NET.session() as network:
-        yield network
+pytestmark = [pytest.mark.integration, needs_netns]
+net = fixture(NET)
 
 
 def netem(ns: str, dev: str, *, delay_ms: float, jitter_ms: float = 0.0, loss_pct: float = 0.0) -> None:
@@ -80,12 +74,12 @@ def netem(ns: str, dev: str, *, delay_ms: float, jitter_ms: float = 0.0, loss_pc
         args.append(f"{jitter_ms:g}ms")
     if loss_pct:
         args += ["loss", f"{loss_pct:g}%"]
-    NET.run(ns, *args)
+    NET.inside(ns, *args)
 
 
-def run_across_hosts(tmp_path: Path, net: Network, impair: str) -> dict:
+def run_across_hosts(tmp_path: Path, net: Network, impair_with: str) -> dict:
     """`paper` (DURATION_S) in real time, one namespace per process, follower IMPAIRED's link
-    impaired by ``impair`` ("netem" or "relay"); returns summary.json."""
+    impaired by ``impair_with`` ("netem" or "relay"); returns summary.json."""
     sc = write_short_scenario(tmp_path / "paper.toml", duration=DURATION_S)
     router_ip = net.address(0)
     services = plan(str(sc), 4, run="netem-t", connect=f"tcp/{router_ip}:7447", listen="tcp/0.0.0.0:7447",
@@ -93,35 +87,32 @@ def run_across_hosts(tmp_path: Path, net: Network, impair: str) -> dict:
     hosts = [(f"{net.prefix}{s.name}", net.address(i)) for i, s in enumerate(services)]
     assert services[0].name == "orchestrator" and hosts[0][1] == router_ip
     target = next(i for i, s in enumerate(services) if s.name == f"follower-{IMPAIRED}")
-    if impair == "relay":  # follower IMPAIRED dials the relay on its own host's loopback
+    if impair_with == "relay":  # follower IMPAIRED dials the relay on its own host's loopback
         argv = tuple("tcp/127.0.0.1:7447" if a == f"tcp/{router_ip}:7447" else a for a in services[target].argv)
         services[target] = type(services[target])(services[target].name, services[target].role, services[target].id, argv)
-    swarm = Swarm(tmp_path)
-    relay = None
-    try:
-        net.build(hosts)
+    relay: list[subprocess.Popen[bytes]] = []
+
+    def impair() -> None:
         ns = hosts[target][0]
-        if impair == "netem":  # both directions: the host's egress and the bridge's egress towards it
+        if impair_with == "netem":  # both directions: the host's egress and the bridge's egress towards it
             netem(ns, "eth0", delay_ms=ONE_WAY_MS, jitter_ms=JITTER_MS)
             netem(net.bridge, f"{net.prefix}b{target}", delay_ms=ONE_WAY_MS, jitter_ms=JITTER_MS)
-            shown = net.run(ns, "tc", "qdisc", "show", "dev", "eth0").stdout
+            shown = net.inside(ns, "tc", "qdisc", "show", "dev", "eth0").stdout
             assert "netem" in shown and f"delay {ONE_WAY_MS:g}ms" in shown.replace(".0ms", "ms"), shown
         else:
             support = str(Path(__file__).resolve().parents[1])
-            relay = subprocess.Popen([*net.exec(ns), sys.executable, "-m", "support.delayrelay", "--listen",
-                                      "127.0.0.1:7447", "--to", f"{router_ip}:7447", "--delay-ms", f"{ONE_WAY_MS:g}",
-                                      "--jitter-ms", f"{JITTER_MS:g}", "--seconds", "200"],
-                                     env={**os.environ, "PYTHONPATH": support}, stdout=subprocess.DEVNULL,
-                                     stderr=open(tmp_path / "relay.log", "wb"))
-        for svc, (host, _addr) in zip(services, hosts):
-            swarm.spawn(svc, prefix=net.exec(host))
-        codes = swarm.wait(180)
+            relay.append(subprocess.Popen([*net.exec(ns), sys.executable, "-m", "support.delayrelay", "--listen",
+                                           "127.0.0.1:7447", "--to", f"{router_ip}:7447", "--delay-ms", f"{ONE_WAY_MS:g}",
+                                           "--jitter-ms", f"{JITTER_MS:g}", "--seconds", "200"],
+                                          env={**os.environ, "PYTHONPATH": support}, stdout=subprocess.DEVNULL,
+                                          stderr=open(tmp_path / "relay.log", "wb")))
+
+    try:
+        swarm, codes = net.run_swarm(hosts, services, tmp_path, 180, prepare=impair)
     finally:
-        swarm.kill()
-        if relay is not None:
-            relay.kill()
-            relay.wait(10)
-        net.cleanup()
+        for p in relay:
+            p.kill()
+            p.wait(10)
     assert net.ours() == []
     assert "netem" not in _run("tc", "qdisc", "show", check=False).stdout  # nothing was ever added outside the namespaces
     logs = swarm.logs()

@@ -13,6 +13,8 @@ import json
 import shutil
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -97,17 +99,30 @@ def test_swarm_over_mtls_matches_inproc(tmp_path, pki, short_scenario):
     assert summary["trajectory_sha256"] == expected
 
 
+@contextmanager
+def router(config: str, run: str, served: bytes) -> Iterator[str]:
+    """A TLS router with ``config`` on a free port, serving ``served`` as the run's scenario; its endpoint."""
+    ep = tls_endpoint()
+    link = Link(open_session(mode="router", listen=[ep], config_file=config), run)
+    try:
+        link.serve(keys.scenario(run), lambda: served)
+        yield ep
+    finally:
+        link.close()
+
+
+def query(ep: str, config: str, run: str) -> bytes | None:
+    """What a client with ``config`` gets from the router's scenario queryable."""
+    with Link(open_session(mode="client", connect=[ep], config_file=config, open_timeout=5), run) as c:
+        return c.query(keys.scenario(run), 5.0)
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(90)
 def test_router_refuses_clients_without_the_ca_signed_certificate(pki):
-    ep = tls_endpoint()
-    run = "tls-t2"
-    router = Link(open_session(mode="router", listen=[ep], config_file=pki["good"]), run)
-    try:
-        router.serve(keys.scenario(run), lambda: b"secret")
+    with router(pki["good"], "tls-t2", b"secret") as ep:
         # control: the right certificate connects and gets the reply, so refusals below are the CA's doing
-        with Link(open_session(mode="client", connect=[ep], config_file=pki["good"], open_timeout=5), run) as ok:
-            assert ok.query(keys.scenario(run), 5.0) == b"secret"
+        assert query(ep, pki["good"], "tls-t2") == b"secret"
         for label in ("rogue", "no_cert"):
             t0 = time.monotonic()
             with pytest.raises(TransportError, match="Unable to connect to any of"):
@@ -117,20 +132,11 @@ def test_router_refuses_clients_without_the_ca_signed_certificate(pki):
             open_session(mode="client", connect=[ep], open_timeout=2)
         with pytest.raises(TransportError):  # plain TCP to the TLS port
             open_session(mode="client", connect=["tcp/" + ep.split("/", 1)[1]], open_timeout=2)
-    finally:
-        router.close()
 
 
 @pytest.mark.integration
 @pytest.mark.timeout(60)
 def test_without_mtls_the_same_certless_client_would_get_in(pki):
     """Control for the test above: the refusal comes from enable_mtls, not from a broken setup."""
-    ep = tls_endpoint()
-    run = "tls-t3"
-    router = Link(open_session(mode="router", listen=[ep], config_file=pki["no_mtls"]), run)
-    try:
-        router.serve(keys.scenario(run), lambda: b"open")
-        with Link(open_session(mode="client", connect=[ep], config_file=pki["no_cert"], open_timeout=5), run) as c:
-            assert c.query(keys.scenario(run), 5.0) == b"open"
-    finally:
-        router.close()
+    with router(pki["no_mtls"], "tls-t3", b"open") as ep:
+        assert query(ep, pki["no_cert"], "tls-t3") == b"open"

@@ -14,11 +14,15 @@ import fcntl
 import os
 import shutil
 import subprocess
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+
+from chatterfree.orchestrator.launch.plan import Service
+from chatterfree.orchestrator.launch.swarm import Swarm
 
 
 def unusable() -> str | None:
@@ -66,29 +70,50 @@ class Network:
     def build(self, hosts: list[tuple[str, str]]) -> None:
         """``hosts``: [(namespace, address)]; host idx's veth is eth0 in it and ``<prefix>b<idx>`` on the bridge."""
         ip("netns", "add", self.bridge)
-        self.run(self.bridge, "ip", "link", "set", "lo", "up")
-        self.run(self.bridge, "ip", "link", "add", "br0", "type", "bridge")
-        self.run(self.bridge, "ip", "link", "set", "br0", "up")
+        self.inside(self.bridge, "ip", "link", "set", "lo", "up")
+        self.inside(self.bridge, "ip", "link", "add", "br0", "type", "bridge")
+        self.inside(self.bridge, "ip", "link", "set", "br0", "up")
         for idx, (ns, addr) in enumerate(hosts):
             host_end, bridge_end = f"{self.prefix}h{idx}", f"{self.prefix}b{idx}"
             ip("netns", "add", ns)
             ip("link", "add", host_end, "type", "veth", "peer", "name", bridge_end)
             ip("link", "set", host_end, "netns", ns)
             ip("link", "set", bridge_end, "netns", self.bridge)
-            self.run(self.bridge, "ip", "link", "set", bridge_end, "master", "br0")
-            self.run(self.bridge, "ip", "link", "set", bridge_end, "up")
-            self.run(ns, "ip", "link", "set", "lo", "up")
-            self.run(ns, "ip", "link", "set", host_end, "name", "eth0")
-            self.run(ns, "ip", "addr", "add", f"{addr}/24", "dev", "eth0")
-            self.run(ns, "ip", "link", "set", "eth0", "up")
+            self.inside(self.bridge, "ip", "link", "set", bridge_end, "master", "br0")
+            self.inside(self.bridge, "ip", "link", "set", bridge_end, "up")
+            self.inside(ns, "ip", "link", "set", "lo", "up")
+            self.inside(ns, "ip", "link", "set", host_end, "name", "eth0")
+            self.inside(ns, "ip", "addr", "add", f"{addr}/24", "dev", "eth0")
+            self.inside(ns, "ip", "link", "set", "eth0", "up")
 
-    def run(self, ns: str, *cmd: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    def inside(self, ns: str, *cmd: str, check: bool = True) -> subprocess.CompletedProcess[str]:
         """``cmd`` inside namespace ``ns`` (30 s at most)."""
         return ip("netns", "exec", ns, *cmd, check=check)
 
     def routes(self, ns: str) -> str:
         """The IPv4 routes of namespace ``ns``."""
-        return self.run(ns, "ip", "-4", "route", "show").stdout
+        return self.inside(ns, "ip", "-4", "route", "show").stdout
+
+    def run_swarm(self, hosts: list[tuple[str, str]], services: list[Service], log_dir: Path, timeout: float, *,
+                  prepare: Callable[[], None] | None = None, pause_after_first: float = 0.0) -> tuple[Swarm, dict[str, int | None]]:
+        """Build ``hosts``, run ``prepare`` (checks, impairments), start service i in the namespace of
+        host i (the first ``pause_after_first`` s before the others), and wait up to ``timeout`` s for
+        all of them; the swarm and its exit codes. Every process is killed and every name of this
+        network removed before it returns."""
+        swarm = Swarm(log_dir)
+        try:
+            self.build(hosts)
+            if prepare is not None:
+                prepare()
+            for i, (svc, (ns, _addr)) in enumerate(zip(services, hosts)):
+                swarm.spawn(svc, prefix=self.exec(ns))
+                if i == 0:
+                    time.sleep(pause_after_first)
+            codes = swarm.wait(timeout)
+        finally:
+            swarm.kill()
+            self.cleanup()
+        return swarm, codes
 
     @contextmanager
     def session(self) -> Iterator[Network]:
@@ -105,3 +130,18 @@ class Network:
             finally:
                 self.cleanup()
                 fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def fixture(net: Network):
+    """A pytest fixture that yields ``net`` inside :meth:`Network.session`."""
+
+    @pytest.fixture
+    def _net() -> Iterator[Network]:
+        with net.session() as network:
+            yield network
+
+    return _net
+
+
+#: skips a test module where namespaces cannot be made
+needs_netns = pytest.mark.skipif(unusable() is not None, reason=str(unusable()))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import psutil
 
+from chatterfree.consensus import scenariobuild
 from chatterfree.orchestrator.launch.harness import CosimProcess
 from chatterfree.transport.session import free_tcp_endpoint
 
@@ -64,6 +65,17 @@ def write_short_scenario(path: Path, *, duration: float = 6.0, name: str = "pape
         text, n = re.subn(rf"(?m)^{re.escape(key)} = .*$", f"{key} = {value}", text)
         assert n == 1, key
     path.write_text(text)
+    return path
+
+
+def wide_scenario(path: Path, robots: int, *, name: str = "wide", duration: float = 1.0) -> Path:
+    """``robots`` robots in a row, each pinned, no graph, a linear law: a scenario that is large
+    by its robot count only (written by the scenario builder)."""
+    path.write_text(scenariobuild.scenario_text({
+        "name": name, "dt": 0.01, "duration": duration, "graph": {"edges": []},
+        "law": {"kind": "linear", "u1": {"alpha": 1.0, "beta": 1.0}, "u2": {"alpha": 1.0, "beta": 1.0}},
+        "leader": {"kind": "circle", "radius": 12.0, "omega": 0.3},
+        "robots": [{"pose": [i, 0, 0], "offset": [0, 0], "pin": 1} for i in range(robots)]}))
     return path
 
 

@@ -8,11 +8,11 @@ parses that text, so a changed value is validated exactly like one in a file.
 from __future__ import annotations
 
 import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from .scenariobuild import scenario_text
+from .scenarioparse import toml_table
 from .scenarioparts import ScenarioError
 
 _KEY_PART = re.compile(r"^([A-Za-z0-9_-]+)((?:\[\d+\])*)$")
@@ -81,10 +81,7 @@ def edited_text(text: str, changes: dict[str, Any], origin: str) -> str:
     """
     if len(changes) > MAX_CHANGES:
         raise ScenarioError(f"{origin}: {len(changes)} changes: at most {MAX_CHANGES}")
-    try:
-        data = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, RecursionError) as exc:
-        raise ScenarioError(f"{origin}: not valid TOML: {exc}") from None
+    data = toml_table(text, origin)
     for key, value in changes.items():
         set_key(data, key, value)
     try:

@@ -13,43 +13,32 @@ import tomllib
 from types import EllipsisType
 from typing import Any
 
+from . import scenarioparts as parts
 from .agent import FEEDFORWARD
 from .delay import DELAY_MODELS, MAX_DELAY_TICKS, DelayModel, history_too_large
 from .formation import FORMATIONS, FormationMode
 from .graph import GraphError, validate_edges, validate_pins
 from .kinematics import Limits
 from .laws import DISCRETISATIONS, LAWS, LawError
-from .scenarioparts import (
-    LEADER_KINDS,
-    MAX_EDGES,
-    MAX_MAGNITUDE,
-    MAX_ROBOT_TICKS,
-    MAX_ROBOTS,
-    MAX_TEXT_BYTES,
-    MAX_TICKS,
-    USER_DISCRETISATIONS,
-    USER_LAW,
-    Analysis,
-    LawSpec,
-    LeaderSpec,
-    Obstacle,
-    Robot,
-    ScenarioError,
-)
+from .scenarioparts import LEADER_KINDS, USER_DISCRETISATIONS, USER_LAW, Analysis, LawSpec, LeaderSpec, Obstacle, Robot, ScenarioError
 from .scenarioreader import Reader, suggest
 from .topology import EVENT_OP_ALIASES, EVENT_OPS, LOSS_MODELS, GraphSpec, LinkEvent, LossModel, Segment, TopologySpec
 from .userlaw import UserLawError, load_user_law
 
 
-def read_toml(text: str, src: str) -> Reader:
-    """A reader of the top-level table of ``text`` (at most MAX_TEXT_BYTES, valid TOML)."""
-    if len(text) > MAX_TEXT_BYTES:
-        raise ScenarioError(f"{src}: {len(text)} bytes: a scenario is at most {MAX_TEXT_BYTES} bytes")
+def toml_table(text: str, src: str) -> dict[str, Any]:
+    """The top-level table of ``text`` (at most MAX_TEXT_BYTES, valid TOML)."""
+    if len(text) > parts.MAX_TEXT_BYTES:
+        raise ScenarioError(f"{src}: {len(text)} bytes: a scenario is at most {parts.MAX_TEXT_BYTES} bytes")
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ScenarioError(f"{src}: not valid TOML: {type(exc).__name__ if isinstance(exc, RecursionError) else exc}") from None
-    return Reader(data, "", src)
+
+
+def read_toml(text: str, src: str) -> Reader:
+    """A reader of the top-level table of ``text``."""
+    return Reader(toml_table(text, src), "", src)
 
 
 def timing(top: Reader) -> tuple[float, float, int]:
@@ -58,8 +47,8 @@ def timing(top: Reader) -> tuple[float, float, int]:
     duration = top.number("duration", positive=True)
     if duration < dt:
         raise top.fail("duration", f"a duration >= dt ({dt})", duration)
-    if duration / dt > MAX_TICKS:
-        raise top.fail("duration", f"at most {MAX_TICKS:.0e} ticks (duration / dt = {duration / dt:.3g})", duration)
+    if duration / dt > parts.MAX_TICKS:
+        raise top.fail("duration", f"at most {parts.MAX_TICKS:.0e} ticks (duration / dt = {duration / dt:.3g})", duration)
     seed = top.integer("seed", 0)
     if not 0 <= seed < 2**63:
         raise top.fail("seed", "an integer in [0, 2^63)", seed)
@@ -71,10 +60,10 @@ def robots(top: Reader, dt: float, duration: float) -> tuple[Robot, ...]:
     robot_tables = top.tables("robots", required=True)
     if not robot_tables:
         raise top.fail("robots", "at least one robot")
-    if len(robot_tables) > MAX_ROBOTS:
-        raise top.fail("robots", f"at most {MAX_ROBOTS} robots", len(robot_tables))
-    if len(robot_tables) * duration / dt > MAX_ROBOT_TICKS:
-        raise top.fail("duration", f"at most {MAX_ROBOT_TICKS:.0e} robot-ticks (robots x duration / dt = "
+    if len(robot_tables) > parts.MAX_ROBOTS:
+        raise top.fail("robots", f"at most {parts.MAX_ROBOTS} robots", len(robot_tables))
+    if len(robot_tables) * duration / dt > parts.MAX_ROBOT_TICKS:
+        raise top.fail("duration", f"at most {parts.MAX_ROBOT_TICKS:.0e} robot-ticks (robots x duration / dt = "
                                    f"{len(robot_tables) * duration / dt:.3g}; a shorter run or a larger dt)", duration)
     out = []
     for idx, rt in enumerate(robot_tables, start=1):
@@ -101,8 +90,8 @@ def _edges(r: Reader, key: str, n: int) -> tuple[tuple[int, int, float], ...]:
     raw = r.raw(key)
     if not isinstance(raw, list):
         raise r.fail(key, "a list of [i, j] or [i, j, weight]", raw)
-    if len(raw) > MAX_EDGES:
-        raise r.fail(key, f"at most {MAX_EDGES} edges", len(raw))
+    if len(raw) > parts.MAX_EDGES:
+        raise r.fail(key, f"at most {parts.MAX_EDGES} edges", len(raw))
     out = []
     for e in raw:
         ok = isinstance(e, list) and len(e) in (2, 3)
@@ -111,8 +100,8 @@ def _edges(r: Reader, key: str, n: int) -> tuple[tuple[int, int, float], ...]:
             ok = isinstance(e[2], (int, float)) and not isinstance(e[2], bool)
         if not ok:
             raise r.fail(key, "a list of [i, j] or [i, j, weight] with integer robot ids", e)
-        if len(e) == 3 and math.isfinite(e[2]) and abs(e[2]) > MAX_MAGNITUDE:
-            raise r.fail(key, f"edge weights of magnitude at most {MAX_MAGNITUDE:g}", e)
+        if len(e) == 3 and math.isfinite(e[2]) and abs(e[2]) > parts.MAX_MAGNITUDE:
+            raise r.fail(key, f"edge weights of magnitude at most {parts.MAX_MAGNITUDE:g}", e)
         out.append((int(e[0]), int(e[1]), float(e[2]) if len(e) == 3 else 1.0))
     try:
         validate_edges(n, out)
@@ -282,7 +271,7 @@ def _delay(r: Reader, n: int, segments: list[Segment]) -> DelayModel:
         lr.done()
     r.done()
     model = DelayModel(kind, links=tuple((to, frm, d) for (to, frm), d in sorted(links.items())), **params)
-    too_large = history_too_large(model.max_ticks, n, MAX_ROBOT_TICKS)
+    too_large = history_too_large(model.max_ticks, n, parts.MAX_ROBOT_TICKS)
     if too_large is not None:
         raise ScenarioError(f"{r.src}: {r.where}: {too_large}")
     return model

@@ -101,8 +101,8 @@ def log_trace(trace: Any, geom: SceneGeometry, opts: ViewOptions = ViewOptions()
     arrow = scene.arrow_length(geom)
     for i in range(1, n + 1):
         p = xy[frames, i - 1]
-        rr.send_columns(scene.marker(i), indexes=fidx, columns=rr.Points2D.columns(positions=p))
-        rr.send_columns(scene.heading(i), indexes=fidx,
+        rr.send_columns(robot_path(i, "marker"), indexes=fidx, columns=rr.Points2D.columns(positions=p))
+        rr.send_columns(robot_path(i, "heading"), indexes=fidx,
                         columns=rr.Arrows2D.columns(origins=p, vectors=scene.headings(poses[frames, i - 1, 2], arrow)))
     rr.send_columns(scene.LEADER_MARKER, indexes=fidx, columns=rr.Points2D.columns(positions=lead[frames]))
     rr.send_columns(scene.LEADER_HEADING, indexes=fidx,
@@ -151,10 +151,10 @@ def log_trace(trace: Any, geom: SceneGeometry, opts: ViewOptions = ViewOptions()
             ts_w = np.r_[st[j0:j1], t]
             xy_w = np.concatenate([pts[j0:j1], xy[k : k + 1, i - 1]])
             strips += scene.trail_bands(ts_w, xy_w, t, opts.trail_s, opts.trail_bands)
-        rr.send_columns(scene.trail(i), indexes=tidx_trail,
+        rr.send_columns(robot_path(i, "trail"), indexes=tidx_trail,
                         columns=rr.LineStrips2D.columns(strips=strips).partition(np.full(len(redraw), opts.trail_bands)))
         heads = [np.stack([xy[a, i - 1], xy[b, i - 1]]) for a, b in zip(last_redraw.tolist(), frames.tolist())]
-        rr.send_columns(scene.trail_head(i), indexes=fidx,
+        rr.send_columns(robot_path(i, "trail/head"), indexes=fidx,
                         columns=rr.LineStrips2D.columns(strips=heads).partition(np.ones(len(frames), dtype=np.int64)))
 
     # time series
@@ -174,9 +174,9 @@ def log_trace(trace: Any, geom: SceneGeometry, opts: ViewOptions = ViewOptions()
             rr.send_columns(scene.series("omega", i), indexes=uidx, columns=rr.Scalars.columns(scalars=applied[:, i - 1, 1]))
         windows = control_windows(applied, times[:K], opts.transient(geom))
         for e, (a, b) in enumerate(geom.edges[: edge_up.shape[1]]):
-            _send_states(scene.edge_lane(a, b), times[:K], edge_up[:, e])
+            _send_states(scene.lane(edge=(a, b)), times[:K], edge_up[:, e])
         for i in geom.pinned:
-            _send_states(scene.pin_lane(i), times[:K], pin_up[:, i - 1])
+            _send_states(scene.lane(pin=i), times[:K], pin_up[:, i - 1])
     for ev in trace.events or []:
         log_event(ev, dt)
     return blueprint(geom, opts, windows, bounds)
@@ -324,8 +324,8 @@ class LiveScene:
             self._last_trail = t
         for i in range(1, g.robots + 1):
             p = xy[i - 1]
-            rr.log(scene.marker(i), rr.Points2D.from_fields(positions=[p]))
-            rr.log(scene.heading(i), rr.Arrows2D.from_fields(origins=[p], vectors=[scene.headings(th[i - 1], arrow)]))
+            rr.log(robot_path(i, "marker"), rr.Points2D.from_fields(positions=[p]))
+            rr.log(robot_path(i, "heading"), rr.Arrows2D.from_fields(origins=[p], vectors=[scene.headings(th[i - 1], arrow)]))
             trail = self._trails[i - 1]
             if not trail or t - trail[-1][0] >= TRAIL_SAMPLE_S - 1e-9:
                 trail.append((t, float(p[0]), float(p[1])))
@@ -333,10 +333,10 @@ class LiveScene:
                 trail.popleft()
             if redraw:
                 arr = np.asarray(list(trail) + [(t, float(p[0]), float(p[1]))], dtype=np.float64)
-                rr.log(scene.trail(i), rr.LineStrips2D.from_fields(strips=scene.trail_bands(arr[:, 0], arr[:, 1:], t, self.opts.trail_s,
+                rr.log(robot_path(i, "trail"), rr.LineStrips2D.from_fields(strips=scene.trail_bands(arr[:, 0], arr[:, 1:], t, self.opts.trail_s,
                                                                                        self.opts.trail_bands)))
                 self._trail_end[i - 1] = (float(p[0]), float(p[1]))
-            rr.log(scene.trail_head(i), rr.LineStrips2D.from_fields(strips=[np.array([self._trail_end[i - 1], p])]))
+            rr.log(robot_path(i, "trail/head"), rr.LineStrips2D.from_fields(strips=[np.array([self._trail_end[i - 1], p])]))
         th0 = float(leader[2])
         rr.log(scene.LEADER_MARKER, rr.Points2D.from_fields(positions=[lead]))
         rr.log(scene.LEADER_HEADING, rr.Arrows2D.from_fields(origins=[lead], vectors=[scene.headings(th0, 0.8 * arrow)]))
@@ -358,8 +358,8 @@ class LiveScene:
         self.frames += 1
 
     def _state_changes(self, t: float, edge_up: Sequence[bool] | np.ndarray, pin_up: Sequence[bool] | np.ndarray) -> None:
-        lanes = [(scene.edge_lane(a, b), bool(edge_up[e])) for e, (a, b) in enumerate(self.geom.edges) if e < len(edge_up)]
-        lanes += [(scene.pin_lane(i), bool(pin_up[i - 1])) for i in self.geom.pinned]
+        lanes = [(scene.lane(edge=(a, b)), bool(edge_up[e])) for e, (a, b) in enumerate(self.geom.edges) if e < len(edge_up)]
+        lanes += [(scene.lane(pin=i), bool(pin_up[i - 1])) for i in self.geom.pinned]
         for path, up in lanes:
             if self._states.get(path) != up:
                 self._states[path] = up

@@ -83,24 +83,9 @@ ERROR_TOLERANCE = "series/error/tolerance"
 EVENTS = "events"
 
 
-def robot_path(i: int) -> str:
-    return f"world/robot_{i}"
-
-
-def marker(i: int) -> str:
-    return f"{robot_path(i)}/marker"
-
-
-def heading(i: int) -> str:
-    return f"{robot_path(i)}/heading"
-
-
-def trail(i: int) -> str:
-    return f"{robot_path(i)}/trail"
-
-
-def trail_head(i: int) -> str:
-    return f"{robot_path(i)}/trail/head"
+def robot_path(i: int, part: str = "") -> str:
+    """``world/robot_<i>``, or one of its parts: ``marker``, ``heading``, ``trail``, ``trail/head``."""
+    return f"world/robot_{i}/{part}" if part else f"world/robot_{i}"
 
 
 def series(kind: Literal["error", "v", "omega"], i: int) -> str:
@@ -108,17 +93,14 @@ def series(kind: Literal["error", "v", "omega"], i: int) -> str:
     return f"series/{kind}/robot_{i}"
 
 
-def edge_lane(a: int, b: int) -> str:
-    return f"links/edge_{a}_{b}"
-
-
-def pin_lane(i: int) -> str:
-    return f"links/pin_{i}"
+def lane(edge: tuple[int, int] | None = None, pin: int | None = None) -> str:
+    """The state lane of graph edge (a, b), or of robot ``pin``'s link to the leader."""
+    return f"links/edge_{edge[0]}_{edge[1]}" if edge is not None else f"links/pin_{pin}"
 
 
 def link_lanes(geom: SceneGeometry) -> list[str]:
     """The state lanes: one per graph edge (in the order of ``edge_up``), then one per pinned robot."""
-    return [edge_lane(a, b) for a, b in geom.edges] + [pin_lane(i) for i in geom.pinned]
+    return [lane(edge=e) for e in geom.edges] + [lane(pin=i) for i in geom.pinned]
 
 
 # ------------------------------------------------------------------------------ options
@@ -340,12 +322,12 @@ def log_static(geom: SceneGeometry, opts: ViewOptions, region: tuple[float, floa
     radius = 0.12 * s
     for i in range(1, n + 1):
         c = colors[i - 1]
-        rr.log(marker(i), rr.Points2D.from_fields(colors=[c], radii=radius, labels=[str(i)], show_labels=True,
+        rr.log(robot_path(i, "marker"), rr.Points2D.from_fields(colors=[c], radii=radius, labels=[str(i)], show_labels=True,
                                                                   draw_order=DRAW["marker"]), static=True)
-        rr.log(heading(i), rr.Arrows2D.from_fields(colors=[c], radii=0.035 * s, draw_order=DRAW["heading"]), static=True)
+        rr.log(robot_path(i, "heading"), rr.Arrows2D.from_fields(colors=[c], radii=0.035 * s, draw_order=DRAW["heading"]), static=True)
         bands = _band_colors(c, opts.trail_bands)
-        rr.log(trail(i), rr.LineStrips2D.from_fields(colors=bands, radii=0.025 * s, draw_order=DRAW["trail"]), static=True)
-        rr.log(trail_head(i), rr.LineStrips2D.from_fields(colors=bands[-1:], radii=0.025 * s, draw_order=DRAW["trail"]),
+        rr.log(robot_path(i, "trail"), rr.LineStrips2D.from_fields(colors=bands, radii=0.025 * s, draw_order=DRAW["trail"]), static=True)
+        rr.log(robot_path(i, "trail/head"), rr.LineStrips2D.from_fields(colors=bands[-1:], radii=0.025 * s, draw_order=DRAW["trail"]),
                static=True)
     rr.log(LEADER_MARKER, rr.Points2D.from_fields(colors=[style.LEADER], radii=0.1 * s, labels=["leader"], show_labels=True,
                                                              draw_order=DRAW["marker"] + 1), static=True)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -32,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from chatterfree.runtime.exits import UsageError
+
+from .studyio import jobs, json_safe, positive
 
 DIVERGED_M = 1e3  # formation error (m) above which a case counts as diverged
 GOAL_TV = 0.01  # the chatter-free goal: TV/s of v in the steady state at most this
@@ -82,28 +83,6 @@ def _choices(text: str, what: str, allowed: tuple[str, ...]) -> list[str]:
     return items
 
 
-def _positive(text, what: str) -> float:
-    try:
-        val = float(text)
-    except (TypeError, ValueError):
-        raise UsageError(f"{what}: expected a number > 0, got {text!r}") from None
-    if not math.isfinite(val) or val <= 0:
-        raise UsageError(f"{what}: expected a number > 0, got {text!r}")
-    return val
-
-
-def _jobs(text) -> int:
-    if text is None:
-        return max(1, os.cpu_count() or 1)
-    try:
-        val = int(str(text))
-    except ValueError:
-        raise UsageError(f"--jobs: expected a positive integer, got {text!r}") from None
-    if val < 1:
-        raise UsageError(f"--jobs: expected a positive integer, got {text!r}")
-    return val
-
-
 def parse_cases(args, sc) -> tuple[list[str], list[str], list[float], float, int]:
     """Validate the list options against scenario ``sc``; UsageError names the bad item."""
     from chatterfree.consensus.laws import DISCRETISATIONS, LAWS
@@ -115,14 +94,14 @@ def parse_cases(args, sc) -> tuple[list[str], list[str], list[float], float, int
     else:
         dts = []
         for s in _split(args.dt, "--dt"):
-            v = _positive(s, "--dt")
+            v = positive(s, "--dt")
             if v not in dts:
                 dts.append(v)
-    duration = float(sc.duration) if args.duration is None else _positive(args.duration, "--duration")
+    duration = float(sc.duration) if args.duration is None else positive(args.duration, "--duration")
     for dt in dts:
         if round(duration / dt) < 2:
             raise UsageError(f"--dt: {dt:g} s leaves fewer than 2 ticks in {duration:g} s")
-    return laws, discs, sorted(dts), duration, _jobs(getattr(args, "jobs", None))
+    return laws, discs, sorted(dts), duration, jobs(getattr(args, "jobs", None))
 
 
 # --------------------------------------------------------------------------------------
@@ -320,18 +299,6 @@ def plot_chattering(result: dict, traces: dict, path: Path) -> Path:
     return path
 
 
-def _json_safe(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, np.generic):
-        return _json_safe(x.item())
-    return x
-
-
 # --------------------------------------------------------------------------------------
 def compare(scenario: str, laws, discs, dts, duration: float, jobs: int, *, progress: bool = False, figure: bool = True):
     """Run every case; return (result dict, {(law, disc): (t, v)} at the smallest dt)."""
@@ -406,7 +373,7 @@ def cmd_compare(args) -> int:
     fig = plot_chattering(result, traces, out / FIGURE)
     result["figure"] = str(fig)
     if args.json:
-        print(json.dumps(_json_safe(result), indent=2, allow_nan=False))
+        print(json.dumps(json_safe(result), indent=2, allow_nan=False))
     else:
         sys.stdout.write(format_markdown(result))
     sys.stderr.write(f"wrote {fig} ({len(result['cases'])} cases in {result['wall_s']:.1f} s on {jobs} workers)\n")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 import tomllib
@@ -28,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from chatterfree.runtime.exits import UsageError
+
+from .studyio import jobs, json_safe, positive
 
 FIGURE = "delay.png"
 MODELS = ("fixed", "uniform")
@@ -73,35 +74,10 @@ def parse_ticks(text: str) -> list[int]:
     return sorted(out)
 
 
-def _positive(text: str | None, what: str) -> float | None:
-    if text is None:
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise UsageError(f"{what}: expected a number > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise UsageError(f"{what}: expected a number > 0, got {text!r}")
-    return v
-
-
-def _jobs(text: str | None) -> int:
-    if text is None:
-        return max(1, os.cpu_count() or 1)
-    try:
-        v = int(text)
-    except ValueError:
-        raise UsageError(f"--jobs: expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise UsageError(f"--jobs: expected a positive integer, got {text!r}")
-    return v
-
-
 def case_text(source: str, origin: str, ticks: int, model: str, leader: bool, dt: float | None, duration: float | None) -> str:
     """The scenario's TOML with its delay table replaced by this case's (checked by the loader)."""
-    import tomli_w
-
     from chatterfree.consensus.scenario import ScenarioError, parse_scenario
+    from chatterfree.consensus.scenariobuild import scenario_text
 
     try:
         data = tomllib.loads(source)
@@ -114,7 +90,7 @@ def case_text(source: str, origin: str, ticks: int, model: str, leader: bool, dt
         data["dt"] = dt
     if duration is not None:
         data["duration"] = duration
-    text = tomli_w.dumps(data)
+    text = scenario_text(data)
     parse_scenario(text, f"{origin} (delay {ticks} ticks)")  # every case is valid before any runs
     return text
 
@@ -266,30 +242,22 @@ def plot_delays(result: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 def cmd_delays(args: argparse.Namespace) -> int:
     from chatterfree.runtime.files import prepare_out_dir
 
     ticks = parse_ticks(args.ticks)
-    dt, duration, jobs = _positive(args.dt, "--dt"), _positive(args.duration, "--duration"), _jobs(args.jobs)
+    dt = None if args.dt is None else positive(args.dt, "--dt")
+    duration = None if args.duration is None else positive(args.duration, "--duration")
+    workers = jobs(args.jobs)
     out = prepare_out_dir(args.out)
     t0 = time.perf_counter()
     result = study(args.scenario, ticks, model=args.model, leader=args.leader, dt=dt, duration=duration, engine=args.engine,
-                   jobs=jobs)
+                   jobs=workers)
     result["wall_s"] = time.perf_counter() - t0
     fig = plot_delays(result, out / FIGURE)
     result["figure"] = str(fig)
     if args.json:
-        print(json.dumps(_json_safe(result), indent=2, allow_nan=False))
+        print(json.dumps(json_safe(result), indent=2, allow_nan=False))
     else:
         sys.stdout.write(format_markdown(result))
     sys.stdout.flush()

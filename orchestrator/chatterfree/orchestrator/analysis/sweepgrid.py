@@ -101,11 +101,16 @@ def parse_set(text: str) -> Sweep:
     return Sweep(key, tuple(vals))
 
 
+Params = tuple[tuple[str, Any], ...]  # (key, value) of the point, in the order of the --set options
+
+
 @dataclass(frozen=True)
 class Run:
+    """One run of the sweep: its index, its grid point, the point's values, its seed and its scenario's text."""
+
     index: int
     point: int
-    params: tuple[tuple[str, Any], ...]
+    params: Params
     seed: int
     text: str
 
