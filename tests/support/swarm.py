@@ -1,6 +1,9 @@
-"""Starting real swarms in tests: scenarios, `chatterfree run` as a subprocess, service commands.
+"""Real runs in tests: `chatterfree run` as a subprocess (through the run harness,
+chatterfree.orchestrator.launch.harness), the CLI, short scenario files, inproc reference hashes.
 
-Everything here runs real OS processes with real Zenoh sessions; every wait has a deadline.
+Everything here runs real OS processes with real Zenoh sessions; every wait has a deadline. The
+processes of a plan started one by one (compose's or another host's part) use the launcher,
+chatterfree.orchestrator.launch.swarm.Swarm.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 __all__ = ["CosimProcess", "RunResult", "run_cosim", "read_summary", "STOP_GRACE_S"]
 
@@ -79,13 +79,9 @@ class CosimProcess:
                      *(["--listen", listen] if listen else []), *flags]
         self.console = console if console is not None else out
         self.console.parent.mkdir(parents=True, exist_ok=True)
-        self._files: list[IO[bytes]] = [open(f"{self.console}.stdout", "wb"), open(f"{self.console}.stderr", "wb")]
-        try:
-            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self._files[0], stderr=self._files[1],
+        with open(f"{self.console}.stdout", "wb") as out_file, open(f"{self.console}.stderr", "wb") as err_file:
+            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out_file, stderr=err_file,
                                          start_new_session=new_session)
-        except BaseException:
-            self._close()
-            raise
 
     @property
     def pid(self) -> int:
@@ -96,9 +92,7 @@ class CosimProcess:
 
     def wait(self, timeout: float) -> int:
         """The exit code; ``subprocess.TimeoutExpired`` if the run is still going after ``timeout`` s."""
-        code = self.proc.wait(timeout=timeout)
-        self._close()
-        return code
+        return self.proc.wait(timeout=timeout)
 
     def finish(self, timeout: float, grace: float = STOP_GRACE_S) -> RunResult:
         """Wait up to ``timeout`` s for the run to end; its result. At the deadline, or on an
@@ -120,7 +114,6 @@ class CosimProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10.0)
-        self._close()
 
     def kill(self) -> None:
         """SIGKILL the command (not its children: they get SIGTERM when it dies)."""
@@ -130,7 +123,6 @@ class CosimProcess:
             self.proc.wait(timeout=10.0)
         except subprocess.TimeoutExpired:
             pass
-        self._close()
 
     def summary(self) -> dict[str, Any] | None:
         return read_summary(self.out)
@@ -149,11 +141,6 @@ class CosimProcess:
         if code is None:
             raise RuntimeError("the run is still going")
         return RunResult(code, self.summary(), self.stdout, self.stderr)
-
-    def _close(self) -> None:
-        for f in self._files:
-            if not f.closed:
-                f.close()
 
     def __enter__(self) -> CosimProcess:
         return self
