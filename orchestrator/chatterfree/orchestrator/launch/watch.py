@@ -21,8 +21,8 @@ from chatterfree.transport import keys, wire
 from chatterfree.transport.link import Item, Link
 
 from .plan import Service
+from .swarm import GRACE_S
 
-GRACE_S = 5.0  # how long the others get to exit after the world
 RECORDER_GRACE_S = 60.0  # the recorder also writes the viewer channels and the figures
 
 
