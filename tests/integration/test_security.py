@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from chatterfree.orchestrator.launch.harness import run_cosim
 from chatterfree.orchestrator.launch.plan import plan
 from chatterfree.orchestrator.launch.security import write_credentials
 from chatterfree.orchestrator.launch.swarm import Swarm
@@ -79,12 +80,12 @@ def _clock_k(samples: list[tuple[str, bytes]], run: str) -> int:
 @pytest.mark.timeout(300)
 def test_secure_run_gives_the_insecure_and_inproc_hash(tmp_path, short_scenario):
     sc = short_scenario(duration=3.0)
-    plain = run_cli(["run", str(sc), "--out", str(tmp_path / "plain"), "--quiet", "--no-figures"], timeout=200)
-    secure = run_cli(["run", str(sc), "--secure", "--out", str(tmp_path / "secure"), "--quiet", "--no-figures"], timeout=200)
-    assert plain.returncode == 0, plain.stdout + plain.stderr
-    assert secure.returncode == 0, secure.stdout + secure.stderr
-    s_plain = json.loads((tmp_path / "plain" / "summary.json").read_text())
-    s_secure = json.loads((tmp_path / "secure" / "summary.json").read_text())
+    plain = run_cosim(sc, tmp_path / "plain", "--quiet", "--no-figures", timeout=200)
+    secure = run_cosim(sc, tmp_path / "secure", "--secure", "--quiet", "--no-figures", timeout=200)
+    assert plain.exit_code == 0, plain.stdout + plain.stderr
+    assert secure.exit_code == 0, secure.stdout + secure.stderr
+    s_plain, s_secure = plain.summary, secure.summary
+    assert s_plain is not None and s_secure is not None
     assert "security" not in s_plain
     assert s_secure["security"]["mode"] == "mtls+acl"
     assert s_secure["endpoint"].startswith("tls/127.0.0.1:")

@@ -31,6 +31,7 @@ from chatterfree.consensus.metrics import formation_errors
 from chatterfree.drawing import style
 from chatterfree.drawing.foxglove import channel_schemas
 from chatterfree.drawing.layout import series_paths
+from chatterfree.orchestrator.launch.harness import run_cosim
 from chatterfree.recorder.runlog import load_run
 from chatterfree.transport.session import free_tcp_endpoint
 from support.procs import chatterfree_cmd
@@ -53,8 +54,8 @@ def paper(tmp_path_factory):
     """The full `paper` scenario, co-simulated once for the module: (run dir, loaded run)."""
     out = tmp_path_factory.mktemp("paper") / "run"
     # a long control deadline: a loaded machine must not turn the run into a degraded one
-    r = run_cli(["run", "paper", "--out", str(out), "--quiet", "--no-figures", "--deadline", "30"], timeout=900)
-    assert r.returncode == 0, r.stdout + r.stderr
+    r = run_cosim("paper", out, "--quiet", "--no-figures", "--deadline", "30", timeout=900)
+    assert r.exit_code == 0, r.stdout + r.stderr
     return out, load_run(out / "run.mcap")
 
 
