@@ -1,161 +1,99 @@
 """Several hosts, emulated: every process of a run in its own network namespace with its own address.
 
 A bridge lives in a namespace of its own (``cfnt-br``, nothing is added to the root namespace's
-network), each host namespace ``cfnt-<service>`` gets one end of a veth pair with an address in
-10.99.0.0/24 and brings up ``lo``.  Each process is started with the command of its compose
-service (:func:`chatterfree.orchestrator.launch.plan.plan`) under ``ip netns exec``;
-the orchestrator (``chatterfree serve``, the router) listens on ``tcp/0.0.0.0:7447`` inside its
-own namespace and the others connect to ``tcp/10.99.0.1:7447``.  The recorder's trajectory hash
-must equal the inproc engine's.
+network), each host namespace gets one end of a veth pair with an address in 10.99.0.0/24 and
+brings up ``lo``. Each process is started with the command of its compose service
+(:func:`chatterfree.orchestrator.launch.plan.plan`) under ``ip netns exec``; the orchestrator
+(``chatterfree serve``, the router) listens on ``0.0.0.0:7447`` inside its own namespace and
+the others connect to ``10.99.0.1:7447``. The recorder's trajectory hash must equal the inproc
+engine's.
+
+* over TCP (hosts ``cfnt-<service>``);
+* in secure mode (hosts ``cfnt-<i>``): each host holds only its own credentials directory,
+  every process dials ``tls/10.99.0.1:7447``, an address the router's certificate names
+  (``chatterfree certs --host 10.99.0.1``), with mutual TLS and the router's access control.
 
 Everything named ``cfnt-*`` is removed in a ``finally`` and, before starting, left-overs of a
-crashed run; a lock file keeps two test sessions on this machine from sharing the names.
+crashed run; a lock file keeps two test sessions on this machine from sharing the names
+(tests/support/netns.py).
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import shutil
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from chatterfree.orchestrator.launch.plan import plan
+from support.netns import Network, fixture, needs_netns
+from support.secure import credentials
+from support.swarm import inproc_hash
 
-CF = [sys.executable, "-m", "chatterfree"]
-PREFIX = "cfnt-"
-BRIDGE_NS = "cfnt-br"
-SUBNET = "10.99.0"
-LOCK = Path("/tmp/chatterfree-test-netns.lock")
+NET = Network("cfnt-", "10.99.0", Path("/tmp/chatterfree-test-netns.lock"))
 
-
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30, check=check)
-
-
-def _netns_usable() -> str | None:
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    if shutil.which("ip") is None:
-        return "iproute2 (`ip`) is not installed"
-    res = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=30)
-    if res.returncode != 0:
-        return f"`ip netns` is unavailable: {res.stderr.strip()}"
-    return None
-
-
-pytestmark = [pytest.mark.integration, pytest.mark.skipif(_netns_usable() is not None, reason=str(_netns_usable()))]
-
-
-def _cleanup() -> None:
-    """Delete every namespace and root-namespace link this test may have created."""
-    names = [line.split()[0] for line in _ip("netns", "list", check=False).stdout.splitlines() if line.strip()]
-    for ns in names:
-        if ns.startswith(PREFIX):
-            _ip("netns", "del", ns, check=False)  # takes its veth ends (and their peers) with it
-    for line in _ip("-o", "link", "show", check=False).stdout.splitlines():
-        parts = line.split(":")
-        if len(parts) > 1:
-            name = parts[1].strip().split("@")[0]
-            if name.startswith(PREFIX):
-                _ip("link", "del", name, check=False)
-
-
-def _ns_exec(ns: str, *cmd: str) -> None:
-    _ip("netns", "exec", ns, *cmd)
-
-
-def _build(hosts: list[tuple[str, str]]) -> None:
-    """hosts: [(namespace, address)], all on one bridge in BRIDGE_NS."""
-    _ip("netns", "add", BRIDGE_NS)
-    _ns_exec(BRIDGE_NS, "ip", "link", "set", "lo", "up")
-    _ns_exec(BRIDGE_NS, "ip", "link", "add", "br0", "type", "bridge")
-    _ns_exec(BRIDGE_NS, "ip", "link", "set", "br0", "up")
-    for idx, (ns, addr) in enumerate(hosts):
-        host_end, bridge_end = f"{PREFIX}h{idx}", f"{PREFIX}b{idx}"
-        _ip("netns", "add", ns)
-        _ip("link", "add", host_end, "type", "veth", "peer", "name", bridge_end)
-        _ip("link", "set", host_end, "netns", ns)
-        _ip("link", "set", bridge_end, "netns", BRIDGE_NS)
-        _ns_exec(BRIDGE_NS, "ip", "link", "set", bridge_end, "master", "br0")
-        _ns_exec(BRIDGE_NS, "ip", "link", "set", bridge_end, "up")
-        _ns_exec(ns, "ip", "link", "set", "lo", "up")
-        _ns_exec(ns, "ip", "link", "set", host_end, "name", "eth0")
-        _ns_exec(ns, "ip", "addr", "add", f"{addr}/24", "dev", "eth0")
-        _ns_exec(ns, "ip", "link", "set", "eth0", "up")
-
-
-def short_scenario(tmp_path: Path, duration: float = 5.0) -> Path:
-    text = subprocess.run(CF + ["show", "paper"], check=True, capture_output=True, text=True, timeout=60).stdout
-    lines = [f"duration = {duration}" if line.startswith("duration =") else line for line in text.splitlines()]
-    path = tmp_path / "paper-short.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-@pytest.fixture
-def netns_lock():
-    with open(LOCK, "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pytest.skip(f"another test session holds {LOCK} (its namespaces are in use)")
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+pytestmark = [pytest.mark.integration, needs_netns]
+net = fixture(NET)
 
 
 @pytest.mark.timeout(240)
-def test_swarm_across_namespaces_matches_inproc(tmp_path, netns_lock):
-    sc = short_scenario(tmp_path)
-    subprocess.run(CF + ["run", str(sc), "--engine", "inproc", "--no-figures", "--out", str(tmp_path / "inproc")],
-                   check=True, capture_output=True, timeout=120)
-    expected = json.loads((tmp_path / "inproc" / "summary.json").read_text())["trajectory_sha256"]
-    router_ip = f"{SUBNET}.1"
-    cmds = [(s.name, list(s.argv)) for s in plan(str(sc), 4, run="netns-t1", connect=f"tcp/{router_ip}:7447",
-                                                 listen="tcp/0.0.0.0:7447", out=str(tmp_path / "out"), startup_timeout=60,
-                                                 figures=False, insecure=True)]
-    hosts = [(f"{PREFIX}{name}", f"{SUBNET}.{i + 1}") for i, (name, _argv) in enumerate(cmds)]
-    assert hosts[0] == (f"{PREFIX}orchestrator", router_ip)
-    procs: dict[str, subprocess.Popen] = {}
-    _cleanup()
-    try:
-        _build(hosts)
-        # the namespaces really are separate hosts: the follower-1 host reaches the router's address,
-        # and has no route to anything but its own /24
-        ping = _ip("netns", "exec", hosts[4][0], "ping", "-c", "1", "-W", "2", router_ip, check=False) \
-            if shutil.which("ping") else None
-        if ping is not None:
+def test_swarm_across_namespaces_matches_inproc(tmp_path, net, short_scenario):
+    sc = short_scenario(duration=5.0)
+    expected = inproc_hash(sc, tmp_path)
+    router_ip = net.address(0)
+    services = plan(str(sc), 4, run="netns-t1", connect=f"tcp/{router_ip}:7447", listen="tcp/0.0.0.0:7447",
+                    out=str(tmp_path / "out"), startup_timeout=60, figures=False, insecure=True)
+    hosts = [(f"{net.prefix}{s.name}", net.address(i)) for i, s in enumerate(services)]
+    assert hosts[0] == (f"{net.prefix}orchestrator", router_ip)
+
+    def separate_hosts() -> None:
+        """The namespaces really are separate hosts: the follower-1 host reaches the router's
+        address, and has no route to anything but its own /24."""
+        if shutil.which("ping"):
+            ping = net.inside(hosts[4][0], "ping", "-c", "1", "-W", "2", router_ip, check=False)
             assert ping.returncode == 0, ping.stdout + ping.stderr
-        routes = _ip("netns", "exec", hosts[4][0], "ip", "-4", "route", "show").stdout
-        assert "default" not in routes and f"{SUBNET}.0/24" in routes
-        for (name, argv), (ns, _addr) in zip(cmds, hosts):
-            with open(tmp_path / f"{name}.log", "wb") as log:
-                procs[name] = subprocess.Popen(["ip", "netns", "exec", ns, *CF, *argv],
-                                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-            if name == "orchestrator":
-                time.sleep(0.5)  # not needed (clients retry), keeps the logs tidy
-        end = time.monotonic() + 150
-        for p in procs.values():
-            p.wait(timeout=max(1.0, end - time.monotonic()))
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-        _cleanup()
-    leftovers = [ln for ln in _ip("netns", "list", check=False).stdout.splitlines() if ln.startswith(PREFIX)]
-    assert leftovers == []
-    codes = {n: p.returncode for n, p in procs.items()}
-    logs = {n: (tmp_path / f"{n}.log").read_text(errors="replace")[-2000:] for n in procs}
+        routes = net.routes(hosts[4][0])
+        assert "default" not in routes and f"{net.subnet}.0/24" in routes
+
+    # the orchestrator first, half a second ahead: not needed (clients retry), keeps the logs tidy
+    swarm, codes = net.run_swarm(hosts, services, tmp_path, 150, prepare=separate_hosts, pause_after_first=0.5)
+    assert net.ours() == []
+    logs = swarm.logs()
     assert all(c == 0 for c in codes.values()), (codes, logs)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["completed"] and summary["log_matches_world"]
     assert summary["trajectory_sha256"] == expected
+    assert f"trajectory sha256 {expected}" in logs["orchestrator"]
+
+
+@pytest.mark.timeout(300)
+def test_secure_swarm_across_namespaces_matches_inproc(tmp_path, net, short_scenario):
+    sc = short_scenario(duration=5.0)
+    expected = inproc_hash(sc, tmp_path)
+    run, router_ip = "sec-netns", net.address(0)
+    creds = credentials(tmp_path / "creds", run, 4, hosts=(router_ip,))
+    services = plan(str(sc), 4, run=run, connect=f"tls/{router_ip}:7447", listen="tls/0.0.0.0:7447", out=str(tmp_path / "out"),
+                    startup_timeout=60, figures=False, secure=str(creds))
+    hosts = [(f"{net.prefix}{i}", net.address(i)) for i in range(len(services))]
+    # each host sees only its own credentials: a copy of its one directory, nothing else
+    for svc, (ns, _addr) in zip(services, hosts):
+        own = tmp_path / "hosts" / ns
+        shutil.copytree(creds / svc.cn, own / svc.cn)
+        i = svc.argv.index("--secure")
+        assert svc.argv[i + 1] == f"{creds}/{svc.cn}"
+    services = [type(s)(s.name, s.role, s.id, tuple(a.replace(str(creds), str(tmp_path / "hosts" / ns)) for a in s.argv))
+                for s, (ns, _addr) in zip(services, hosts)]
+
+    def own_host() -> None:  # a host of its own, nothing beyond the bridge
+        routes = net.routes(hosts[4][0])
+        assert "default" not in routes and f"{net.subnet}.0/24" in routes
+
+    swarm, codes = net.run_swarm(hosts, services, tmp_path, 200, prepare=own_host)
+    assert net.ours() == []
+    logs = swarm.logs()
+    assert all(c == 0 for c in codes.values()), (codes, logs)
+    assert "mutual TLS, access control" in logs["orchestrator"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["completed"] and summary["trajectory_sha256"] == expected
     assert f"trajectory sha256 {expected}" in logs["orchestrator"]

@@ -12,19 +12,19 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 from chatterfree.orchestrator.launch.plan import plan
+from chatterfree.orchestrator.launch.swarm import Swarm
 from chatterfree.transport import keys
 from chatterfree.transport.link import Link
 from chatterfree.transport.session import TransportError, free_tcp_endpoint, open_session
-from support.swarm import run_services
-
-CF = [sys.executable, "-m", "chatterfree"]
+from support.swarm import inproc_hash
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
 
@@ -78,25 +78,20 @@ def tls_endpoint() -> str:
     return "tls/" + free_tcp_endpoint().split("/", 1)[1]
 
 
-def short_scenario(tmp_path: Path, duration: float = 5.0) -> Path:
-    text = subprocess.run(CF + ["show", "paper"], check=True, capture_output=True, text=True, timeout=60).stdout
-    lines = [f"duration = {duration}" if line.startswith("duration =") else line for line in text.splitlines()]
-    path = tmp_path / "paper-short.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 @pytest.mark.integration
 @pytest.mark.timeout(180)
-def test_swarm_over_mtls_matches_inproc(tmp_path, pki):
-    sc = short_scenario(tmp_path)
-    subprocess.run(CF + ["run", str(sc), "--engine", "inproc", "--no-figures", "--out", str(tmp_path / "inproc")],
-                   check=True, capture_output=True, timeout=120)
-    expected = json.loads((tmp_path / "inproc" / "summary.json").read_text())["trajectory_sha256"]
+def test_swarm_over_mtls_matches_inproc(tmp_path, pki, short_scenario):
+    sc = short_scenario(duration=5.0)
+    expected = inproc_hash(sc, tmp_path)
     ep = tls_endpoint()
-    cmds = [(s.name, list(s.argv)) for s in plan(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"),
-                                                 startup_timeout=60, zenoh_config=pki["good"], figures=False)]
-    codes, logs = run_services(cmds, tmp_path, timeout=120)
+    swarm = Swarm(tmp_path)
+    try:
+        swarm.start(plan(str(sc), 4, run="tls-t1", connect=ep, listen=ep, out=str(tmp_path / "out"), startup_timeout=60,
+                         zenoh_config=pki["good"], figures=False))
+        codes = swarm.wait(120)
+    finally:
+        swarm.kill()
+    logs = swarm.logs()
     assert all(c == 0 for c in codes.values()), (codes, logs)
     assert f"as router on {ep}" in logs["orchestrator"]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
@@ -104,17 +99,30 @@ def test_swarm_over_mtls_matches_inproc(tmp_path, pki):
     assert summary["trajectory_sha256"] == expected
 
 
+@contextmanager
+def router(config: str, run: str, served: bytes) -> Iterator[str]:
+    """A TLS router with ``config`` on a free port, serving ``served`` as the run's scenario; its endpoint."""
+    ep = tls_endpoint()
+    link = Link(open_session(mode="router", listen=[ep], config_file=config), run)
+    try:
+        link.serve(keys.scenario(run), lambda: served)
+        yield ep
+    finally:
+        link.close()
+
+
+def query(ep: str, config: str, run: str) -> bytes | None:
+    """What a client with ``config`` gets from the router's scenario queryable."""
+    with Link(open_session(mode="client", connect=[ep], config_file=config, open_timeout=5), run) as c:
+        return c.query(keys.scenario(run), 5.0)
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(90)
 def test_router_refuses_clients_without_the_ca_signed_certificate(pki):
-    ep = tls_endpoint()
-    run = "tls-t2"
-    router = Link(open_session(mode="router", listen=[ep], config_file=pki["good"]), run)
-    try:
-        router.serve(keys.scenario(run), lambda: b"secret")
+    with router(pki["good"], "tls-t2", b"secret") as ep:
         # control: the right certificate connects and gets the reply, so refusals below are the CA's doing
-        with Link(open_session(mode="client", connect=[ep], config_file=pki["good"], open_timeout=5), run) as ok:
-            assert ok.query(keys.scenario(run), 5.0) == b"secret"
+        assert query(ep, pki["good"], "tls-t2") == b"secret"
         for label in ("rogue", "no_cert"):
             t0 = time.monotonic()
             with pytest.raises(TransportError, match="Unable to connect to any of"):
@@ -124,20 +132,11 @@ def test_router_refuses_clients_without_the_ca_signed_certificate(pki):
             open_session(mode="client", connect=[ep], open_timeout=2)
         with pytest.raises(TransportError):  # plain TCP to the TLS port
             open_session(mode="client", connect=["tcp/" + ep.split("/", 1)[1]], open_timeout=2)
-    finally:
-        router.close()
 
 
 @pytest.mark.integration
 @pytest.mark.timeout(60)
 def test_without_mtls_the_same_certless_client_would_get_in(pki):
     """Control for the test above: the refusal comes from enable_mtls, not from a broken setup."""
-    ep = tls_endpoint()
-    run = "tls-t3"
-    router = Link(open_session(mode="router", listen=[ep], config_file=pki["no_mtls"]), run)
-    try:
-        router.serve(keys.scenario(run), lambda: b"open")
-        with Link(open_session(mode="client", connect=[ep], config_file=pki["no_cert"], open_timeout=5), run) as c:
-            assert c.query(keys.scenario(run), 5.0) == b"open"
-    finally:
-        router.close()
+    with router(pki["no_mtls"], "tls-t3", b"open") as ep:
+        assert query(ep, pki["no_cert"], "tls-t3") == b"open"
