@@ -45,7 +45,7 @@ from . import wiretypes as wt
 from .wiretypes import LEVELS, MAX_PAYLOAD, NO_CTX, OPS, PAYLOAD_BASE, PAYLOAD_PER_EDGE, PAYLOAD_PER_ROBOT, SOURCES, Ctx, WireError
 
 __all__ = [
-    "VERSION", "KINDS", "REASONS", "LEVELS", "OPS", "WireError", "Ctx", "Message", "Clock", "Control",
+    "VERSION", "KINDS", "REASONS", "LEVELS", "OPS", "WireError", "Ctx", "NO_CTX", "Message", "Clock", "Control",
     "LeaderRef", "Applied", "State", "Event", "Inject", "Done", "Report", "RunConfig", "SCHEMAS", "SOURCES",
     "encode", "decode", "decode_any", "encoding_of", "json_schema", "MAX_PAYLOAD", "FRAMES", "Field", "to_map",
     "PAYLOAD_BASE", "PAYLOAD_PER_ROBOT", "PAYLOAD_PER_EDGE", "clock", "control", "leader", "applied", "state", "event",
