@@ -28,15 +28,13 @@ from chatterfree.consensus.delay import StateHistory, delay_links
 from chatterfree.consensus.scenario import Scenario
 from chatterfree.consensus.topology import LinkState, TopologyTimeline
 from chatterfree.consensus.views import leader_input, neighbour_inputs, neighbour_links
-from chatterfree.runtime import exits, ticks
+from chatterfree.runtime.clocked import Clocked
 from chatterfree.runtime.exits import UsageError
 from chatterfree.runtime.process import RoleConfig, RunSetup, run_process
-from chatterfree.runtime.role import DEFER, Outbox, Role, Sub
+from chatterfree.runtime.role import Outbox
 from chatterfree.runtime.say import say
-from chatterfree.runtime.ticks import TickGuard
-from chatterfree.runtime.worldwatch import WorldWatch
 from chatterfree.transport import keys, wire
-from chatterfree.transport.link import Item, Link
+from chatterfree.transport.link import Link
 
 __all__ = ["FollowerConfig", "Follower", "main"]
 
@@ -47,57 +45,28 @@ class FollowerConfig:
     idle_timeout: float = 30.0  # no clock for this long: the run is gone
 
 
-class Follower(Role):
+class Follower(Clocked):
     role = "follower"
-    LATEST_ONLY = frozenset({"clock"})
 
     def __init__(self, cfg: FollowerConfig, sc: Scenario, out: Outbox, *, now: Callable[[], float] = time.monotonic) -> None:
-        super().__init__(out, wire.Ctx(robots=sc.n, edges=len(sc.edge_list)), now)
         if not 1 <= cfg.id <= sc.n:
             raise UsageError(f"--id {cfg.id}: scenario {sc.name!r} has robots 1..{sc.n}")
+        super().__init__(cfg.run, sc, out, own_key=keys.control(cfg.run, cfg.id), idle_timeout=cfg.idle_timeout, now=now)
         self.cfg, self.sc, self.i = cfg, sc, cfg.id
         self.timeline = TopologyTimeline(sc.topology, sc.n, sc.dt, sc.seed)  # segment weights only
         self.links = neighbour_links(self.timeline.edges, self.i)
         self.estimated = sc.feedforward == "estimated"
         self.ctrl = FollowerController(sc.agent_config(self.i))
-        self.guard = TickGuard(sc.ticks - 1)
-        self.k_control = keys.control(cfg.run, self.i)
-        self.last_clock = now()
-        self.world = WorldWatch(cfg.run, sc.ticks, now)
+        self.k_control = self.own_key
         self.first = True
-        self.intrusions: dict[str, int] = {}
         delay = sc.topology.delay
         self.history = None if delay is None else StateHistory(delay.max_ticks + 1)
         self.link_position = {link: p for p, link in enumerate(delay_links(self.timeline.edges, sc.n))}
-        self.waiting_on = "clock"
-        self.on("clock", wire.Clock, self.on_clock)
-        self.on("done", wire.Done, self.on_done)
-        self.on_tokens("world", self.on_world)
-        self.on_raw("own", self.on_own_key)
 
-    def subscriptions(self) -> list[Sub]:
-        run = self.cfg.run
-        return [Sub(keys.clock(run), "clock", capacity=256), Sub(keys.done(run), "done", "watch"),
-                Sub(keys.alive_prefix(run, "world", 0), "world", "tokens"), Sub(self.k_control, "own", "watch")]
+    def refuse(self, c: wire.Clock) -> str | None:
+        return "bad_segment" if c.segment >= len(self.timeline.seg_weights) else None
 
-    def screen(self, tag: str, msg: wire.Clock, item: Item) -> str | None:
-        """Only the world's clock, of a tick not yet taken, may stand for the newest (a clock
-        that comes before the world's token, e.g. the last one given to a late joiner, waits)."""
-        if not self.world.sessions:
-            return DEFER
-        if not self.world.from_world(item.source):
-            return "not_from_world"
-        return ticks.FUTURE if msg.k > self.guard.last else ticks.STALE if msg.k <= self.guard.taken else None
-
-    def on_clock(self, c: wire.Clock, item: Item) -> None:
-        verdict = self.guard.admit(c.k)
-        if verdict is not None:
-            self.rejected.count(verdict)
-            return
-        if c.segment >= len(self.timeline.seg_weights):
-            self.rejected.count("bad_segment")
-            return
-        self.last_clock = self.now()
+    def tick(self, c: wire.Clock) -> None:
         i = self.i
         if self.first:
             self.first = False
@@ -146,32 +115,8 @@ class Follower(Role):
         reference = self.history.at(c.k - c.delays[self.link_position[(i, 0)]])[1]
         return nbs, leader_input(i, state, pin_w, reference)
 
-    def on_done(self, d: wire.Done, item: Item) -> None:
-        why = self.world.refuse_done(d, item.source, self.guard.taken)
-        if why is not None:
-            self.rejected.count(why)
-            return
-        self.finish(d.code)
-
-    def on_world(self, key: str, present: bool) -> None:
-        self.world.on_token(key, present)
-        self.redo_deferred()
-
-    def on_own_key(self, item: Item) -> None:
-        src = item.source or "unknown"
-        self.intrusions[src] = self.intrusions.get(src, 0) + 1
-
-    def deadline(self) -> float | None:
-        gone = self.world.deadline()
-        return gone if gone is not None else self.last_clock + self.cfg.idle_timeout
-
-    def on_time(self) -> None:
-        if self.now() >= (self.deadline() or math.inf):
-            self.finish(exits.ABORTED)
-
     def report(self) -> wire.Report:
-        extra = {"last_tick": self.guard.taken, "skipped_clocks": self.skipped,
-                 "intrusions": [{"key": f"control/{self.i}", "source": s, "count": c} for s, c in sorted(self.intrusions.items())]}
+        extra = {"last_tick": self.guard.taken, "skipped_clocks": self.skipped, "intrusions": self.intrusions.as_list()}
         return wire.report("follower", self.i, self.rejected.as_dict(), extra)
 
 

@@ -20,6 +20,7 @@ from chatterfree.consensus.scenario import Scenario
 from chatterfree.consensus.trace import Trace
 from chatterfree.runtime import exits
 from chatterfree.runtime.files import write_json
+from chatterfree.runtime.held import Held
 from chatterfree.runtime.process import RoleConfig, RunSetup, run_process
 from chatterfree.runtime.role import Outbox, Role, Sub
 from chatterfree.runtime.say import say
@@ -94,7 +95,7 @@ class Recorder(Role):
         self.on_tokens("alive", self.on_token)
         self.sessions: dict[tuple[str, int], set[str]] = {}  # every session each role instance had
         # samples whose author's token has not been seen yet (decided when a token arrives)
-        self.unvouched: list[tuple[wire.Message, Item]] = []
+        self.unvouched: Held[tuple[wire.Message, Item]] = Held(MAX_UNVOUCHED)
 
     def subscriptions(self) -> list[Sub]:
         run, n = self.cfg.run, self.sc.n
@@ -112,10 +113,9 @@ class Recorder(Role):
         # the world's messages from the world's session, a report from its own process's
         author = (msg.role, msg.id) if isinstance(msg, wire.Report) else None if isinstance(msg, wire.Inject) else ("world", 0)
         if author is not None and item.source not in self.sessions.get(author, ()):
-            if author not in self.sessions and len(self.unvouched) < MAX_UNVOUCHED:
-                # a sample and its author's liveliness token travel on different paths: the
-                # world can start before our token history query has answered
-                self.unvouched.append((msg, item))
+            # a sample and its author's liveliness token travel on different paths: the world
+            # can start before our token history query has answered
+            if author not in self.sessions and self.unvouched.hold((msg, item)):
                 return
             self.rejected.count("wrong_source")
             return
@@ -160,9 +160,8 @@ class Recorder(Role):
             self.sessions.setdefault((parsed[0], parsed[1]), set()).add(parsed[2])
         if parsed[0] == "world":
             self.on_world(key, present)
-        if present and self.unvouched:
-            waiting, self.unvouched = self.unvouched, []
-            for msg, item in waiting:  # in arrival order; those of an author still unknown wait on
+        if present:
+            for msg, item in self.unvouched.release():  # in arrival order; those of an author still unknown wait on
                 self.on_message(msg, item)
 
     def on_world(self, key: str, present: bool) -> None:
@@ -195,9 +194,9 @@ class Recorder(Role):
     def close_run(self) -> None:
         if self.finished:
             return
-        for _msg, _item in self.unvouched:
-            self.rejected.count("wrong_source")  # no token of their author ever came
-        self.unvouched = []
+        unheard = len(self.unvouched.release())
+        if unheard:
+            self.rejected.count("wrong_source", unheard)  # no token of their author ever came
         sc, b = self.sc, self.builder
         own = self.report()
         b.add(own)

@@ -18,6 +18,7 @@ from chatterfree.transport import wire
 from chatterfree.transport.link import DELETE, PUT, Item
 
 from . import exits
+from .held import Held
 from .rejections import Rejections
 
 __all__ = ["Sub", "Outbox", "Role", "run", "PUT", "DELETE", "DEFER"]
@@ -78,21 +79,28 @@ class Role:
         self._token_tags: dict[str, Callable[[str, bool], None]] = {}
         self._raw_tags: dict[str, Callable[[Item], None]] = {}
         self._pending: dict[str, tuple[Any, Item]] = {}
-        self._deferred: dict[str, Item] = {}
+        self._deferred: Held[Item] = Held(max(1, len(self.LATEST_ONLY)))  # the newest of each channel
 
     # ------------------------------------------------------------------ wiring
     def subscriptions(self) -> list[Sub]:
         raise NotImplementedError
 
     def on(self, tag: str, cls: type[wire.Message], handler: Handler) -> None:
+        self._claim(tag)
         self._handlers[tag] = (cls, handler)
 
     def on_tokens(self, tag: str, handler: Callable[[str, bool], None]) -> None:
+        self._claim(tag)
         self._token_tags[tag] = handler
 
     def on_raw(self, tag: str, handler: Callable[[Item], None]) -> None:
-        """Items of ``tag`` undecoded (intrusion watches look at any payload)."""
+        """Items of ``tag`` undecoded (intrusion watches look at any payload, a plant its own format)."""
+        self._claim(tag)
         self._raw_tags[tag] = handler
+
+    def _claim(self, tag: str) -> None:
+        if tag in self._handlers or tag in self._token_tags or tag in self._raw_tags:
+            raise ValueError(f"{type(self).__name__}: input tag {tag!r} has a handler already")
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, item: Item) -> None:
@@ -114,7 +122,7 @@ class Role:
         if item.tag in self.LATEST_ONLY:
             why = self.screen(item.tag, msg, item)
             if why == DEFER:
-                self._deferred[item.tag] = item  # the newest is what matters
+                self._deferred.hold(item, slot=item.tag)  # the newest is what matters
                 return
             if why is not None:
                 self.rejected.count(why)
@@ -131,8 +139,7 @@ class Role:
 
     def redo_deferred(self) -> None:
         """Screen again what was deferred (the role learnt what it needed to judge it)."""
-        items, self._deferred = list(self._deferred.values()), {}
-        for it in items:
+        for it in self._deferred.release():
             self.handle(it)
 
     def flush(self) -> None:
