@@ -1,6 +1,6 @@
 """The real-time world without Zenoh: a fake clock, controls fed by hand, and what it applies.
 
-Each test drives :class:`RealtimeWorld` the way the process loop does (handle an item, call
+Each test drives a world with the real-time tick barrier the way the process loop does (handle an item, call
 ``on_time`` at the deadline) with a clock the test moves, so no timing is measured here.
 """
 
@@ -17,8 +17,8 @@ from chatterfree.orchestrator.cli import main
 from chatterfree.orchestrator.launch.plan import plan
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import PUT, Item
-from chatterfree.world.lockstep import WorldConfig
-from chatterfree.world.realtime import RealtimeConfig, RealtimeWorld, distribution_ms
+from chatterfree.world.lockstep import World, WorldConfig
+from chatterfree.world.realtime import RealtimeConfig, distribution_ms, realtime_world
 from support.roles import Clock, Outbox
 
 RUN = "rt"
@@ -49,7 +49,7 @@ def control(i: int, k: int, u=(0.5, 0.1)) -> Item:
 
 def started(sc, speed: float = 1.0, max_missed: int | None = None):
     out, now = Outbox(), Clock(50.0)
-    w = RealtimeWorld(WorldConfig(run=RUN, record=False), sc, out, now=now, realtime=RealtimeConfig(speed, max_missed))
+    w = realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=now, realtime=RealtimeConfig(speed, max_missed))
     w.handle(token("leader", 0, "b0"))
     for i in range(1, sc.n + 1):
         w.handle(token("follower", i, f"d{i}"))
@@ -58,7 +58,7 @@ def started(sc, speed: float = 1.0, max_missed: int | None = None):
     return w, out, now
 
 
-def boundary(w: RealtimeWorld, now: Clock, sc, *, with_ref: bool = True) -> wire.Applied:
+def boundary(w: World, now: Clock, sc, *, with_ref: bool = True) -> wire.Applied:
     """Move the clock to the tick's boundary and let the world judge."""
     if with_ref:
         w.handle(ref(sc, w.k + 1))
@@ -91,7 +91,7 @@ def test_the_world_waits_for_nobody_and_holds_what_is_missing():
     rep = w.report().extra["realtime"]
     r4 = rep["per_robot"][3]
     assert r4["late_arrivals"] == 1 and r4["applied"] == {"on_time": 0, "late": 1, "held": 1, "stopped": 1}
-    assert rep["per_robot"][1]["applied"]["on_time"] == 2 and not w.faulted
+    assert rep["per_robot"][1]["applied"]["on_time"] == 2 and not w.members.faulted
 
 
 def test_a_tick_with_every_control_in_still_closes_at_its_boundary():
@@ -106,7 +106,7 @@ def test_a_tick_with_every_control_in_still_closes_at_its_boundary():
         assert w.deadline() == pytest.approx(t0 + (k + 1) * sc.dt / 2.0)
         now.t = w.deadline()  # type: ignore[assignment]
         w.on_time()
-    assert [a.k for a in out.of(wire.Applied)] == [0, 1, 2] and w.overruns == 0
+    assert [a.k for a in out.of(wire.Applied)] == [0, 1, 2] and w.barrier.overruns == 0
 
 
 def test_control_age_is_the_time_from_clock_to_arrival():
@@ -151,7 +151,7 @@ def test_a_robot_is_dead_only_after_max_missed_silent_ticks():
 def test_a_missing_reference_is_held_and_an_overrun_restarts_the_schedule():
     sc = short()
     w, out, now = started(sc, speed=2.0)
-    assert w.period == pytest.approx(sc.dt / 2)
+    assert w.barrier.period == pytest.approx(sc.dt / 2)
     boundary(w, now, sc, with_ref=False)  # the leader's reference of tick 1 did not come
     c1 = out.of(wire.Clock)[-1]
     assert c1.k == 1 and c1.leader == out.of(wire.Clock)[0].leader
@@ -160,10 +160,10 @@ def test_a_missing_reference_is_held_and_an_overrun_restarts_the_schedule():
     assert rep["leader"] == {"held": 1, "late": 1}
     # the world stalls for three periods: one overrun, and tick 3 gets a full period from now
     w.handle(ref(sc, 2))
-    now.t = w.deadline() + 3 * w.period  # type: ignore[operator]
+    now.t = w.deadline() + 3 * w.barrier.period  # type: ignore[operator]
     w.on_time()
     assert w.report().extra["realtime"]["world"]["overruns"] == 1
-    assert w.deadline() == pytest.approx(now.t + w.period)
+    assert w.deadline() == pytest.approx(now.t + w.barrier.period)
 
 
 def test_a_control_handled_after_the_boundary_belongs_to_the_next_tick():

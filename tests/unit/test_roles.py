@@ -84,7 +84,7 @@ def test_world_waits_for_everyone_and_the_leader_then_sends_clock_0():
     (c0,) = out.of(wire.Clock)
     assert c0.k == 0 and c0.poses == tuple(tuple(r.pose) for r in sc.robots)
     assert c0.leader == leader_ref(sc, 0).pose + leader_ref(sc, 0).vel and all(c0.alive)
-    assert w.waiting == {1, 2, 3, 4} and w.waiting_on == "control"
+    assert w.barrier.waiting == {1, 2, 3, 4} and w.waiting_on == "control"
 
 
 def test_world_ends_a_tick_when_every_control_and_the_next_reference_are_in():
@@ -108,7 +108,7 @@ def test_world_refuses_controls_by_reason():
     w.handle(control(1, 0))
     w.handle(control(1, 0))  # the same robot twice
     assert w.rejected["future_tick"] == 1 and w.rejected["id_key_mismatch"] == 1 and w.rejected["not_msgpack"] == 1
-    assert w.rejected["duplicate"] == 1 and w.waiting == {2, 3, 4}
+    assert w.rejected["duplicate"] == 1 and w.barrier.waiting == {2, 3, 4}
     assert out.events("intrusion"), "a second control for the same tick is an intrusion"
 
 
@@ -143,9 +143,9 @@ def test_world_process_exit_then_rejoin_at_the_next_tick():
     assert rejoin.detail == {"robot": 2, "from_tick": 0, "to_tick": 1}
     assert out.of(wire.Clock)[-1].alive == (True, True, True, True)
     w.handle(control(2, 1))  # from the old session: not the robot's controller any more
-    assert out.events("intrusion") and 2 in w.waiting
+    assert out.events("intrusion") and 2 in w.barrier.waiting
     w.handle(item("control", keys.control(RUN, 2), wire.control(1, 2, (0.0, 0.0)), "e2"))
-    assert 2 not in w.waiting
+    assert 2 not in w.barrier.waiting
 
 
 def test_world_reports_a_second_live_controller_and_samples_on_its_own_keys():
@@ -406,7 +406,7 @@ def test_estimated_feedforward_in_memory_equals_inproc():
     bus, world = swarm(sc)
     bus.pump()
     ref = run_inproc(sc)
-    assert world.role.sha.hexdigest() == trajectory_sha256(ref.poses)
+    assert world.role.drive.sha.hexdigest() == trajectory_sha256(ref.poses)
 
 
 @pytest.mark.parametrize("feedforward", ["broadcast", "estimated"])
@@ -422,7 +422,7 @@ def test_delayed_roles_in_memory_equal_inproc(feedforward):
     assert all(c.delays is not None and len(c.delays) == 2 * len(sc.edge_list) + sc.n for c in clocks)
     assert {c.delays[sc.edge_list.index((1, 2)) * 2 + 1] for c in clocks} == {9}  # 2 <- 1 is the second of edge (1, 2)
     ref = run_inproc(sc)
-    assert world.role.reason == "completed" and world.role.sha.hexdigest() == trajectory_sha256(ref.poses)
+    assert world.role.reason == "completed" and world.role.drive.sha.hexdigest() == trajectory_sha256(ref.poses)
     undelayed = run_inproc(parse_scenario(text.split("\n[topology.delay]")[0], "<plain>"))
     assert trajectory_sha256(undelayed.poses) != trajectory_sha256(ref.poses)
 
@@ -458,7 +458,7 @@ def test_a_replacement_follower_rejoins_in_memory():
     bus.announce(new)
     bus.pump()
     assert w.finished and w.reason == "completed"
-    assert [o["robot"] for o in w.outages] == [2] and w.alive.all()
+    assert [o["robot"] for o in w.members.outages] == [2] and w.alive.all()
     ZID["follower-2"] = "d2"
 
 
@@ -494,7 +494,7 @@ def test_a_world_resumed_from_the_log_goes_on_as_if_never_stopped(name, ff):
     sc = parse_scenario(text, f"<{name} {ff}>")
     bus, world = swarm(sc)
     bus.pump()
-    full = world.role.sha.hexdigest()
+    full = world.role.drive.sha.hexdigest()
     cut = 37
     point = resume_point(loaded(sc, builder_of(sc, bus.log, cut + 1)))
     assert point.k == cut and ResumePoint.from_map(point.to_map(), sc.n) == point
@@ -561,7 +561,7 @@ def test_a_stateful_user_law_in_memory_equals_inproc():
     bus, world = swarm(sc)
     bus.pump()
     assert world.role.finished and world.role.reason == "completed"
-    assert world.role.sha.hexdigest() == trajectory_sha256(run_inproc(sc).poses)
+    assert world.role.drive.sha.hexdigest() == trajectory_sha256(run_inproc(sc).poses)
     from chatterfree.consensus.resume import ResumeRefused
     from chatterfree.orchestrator.resume import resume_point
 
@@ -571,19 +571,19 @@ def test_a_stateful_user_law_in_memory_equals_inproc():
 
 def test_realtime_world_in_memory_with_instant_delivery_equals_inproc():
     """Every control arrives before its boundary: the real-time world integrates what lockstep does."""
-    from chatterfree.world.realtime import RealtimeConfig, RealtimeWorld
+    from chatterfree.world.realtime import RealtimeConfig, realtime_world
 
     sc = short("paper", duration=0.3)
     now = Clock()
     bus = MemoryBus()
-    world = bus.add("world", lambda out: RealtimeWorld(WorldConfig(run=RUN, record=False), sc, out, now=now,
-                                                       realtime=RealtimeConfig(speed=1.0)))
+    world = bus.add("world", lambda out: realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=now,
+                                                        realtime=RealtimeConfig(speed=1.0)))
     bus.add("leader", lambda out: Leader(LeaderConfig(run=RUN), sc, out))
     for i in range(1, sc.n + 1):
         bus.add(f"follower-{i}", lambda out, i=i: Follower(FollowerConfig(run=RUN, id=i), sc, out))
     for m in bus.members:
         bus.announce(m)
-    w: RealtimeWorld = world.role  # type: ignore[assignment]
+    w: World = world.role  # type: ignore[assignment]
     for _ in range(sc.ticks + 1):
         bus.pump()
         if w.reason:
@@ -591,7 +591,7 @@ def test_realtime_world_in_memory_with_instant_delivery_equals_inproc():
         now.t = w.deadline()  # type: ignore[assignment]
         w.on_time()
     bus.pump()
-    assert w.reason == "completed" and w.sha.hexdigest() == trajectory_sha256(run_inproc(sc).poses)
+    assert w.reason == "completed" and w.drive.sha.hexdigest() == trajectory_sha256(run_inproc(sc).poses)
     applied = [wire.decode(p, wire.Applied) for _n, k, p in bus.log if k == keys.applied(RUN)]
     assert len(applied) == sc.ticks and all(a.source == ("on_time",) * sc.n for a in applied)
 
@@ -617,3 +617,193 @@ def test_recorder_holds_the_worlds_samples_until_its_token_then_refuses_other_se
     assert rec.rejected.as_dict() == {"wrong_source": 1}
     feed(rec, *(Item(tag[k], k, p, ZID["world"], 0) for k, p in world_samples[4:]))
     assert rec.builder.clock_seen[2] and rec.rejected.as_dict() == {"wrong_source": 1}
+
+
+# ----------------------------------------------------------------------------- the plant seam
+def odom(i: int, pose, key: str | None = None) -> Item:
+    import json
+
+    return Item("plant.odom", key or f"robots/{i}/odom", json.dumps(list(pose)).encode(), "f0", 0)
+
+
+def plant_world(sc, plant_now: Clock | None = None, **kw):
+    from support.roles import ScriptedPlant
+
+    out, now = Outbox(), plant_now or Clock()
+    plant = ScriptedPlant(sc.n, now)
+    w = World(WorldConfig(run=RUN, record=False, **kw), sc, out, now=now, plant=plant)
+    w.handle(token("leader", 0, "b0"))
+    for i in range(1, sc.n + 1):
+        w.handle(token("follower", i, f"d{i}"))
+    w.handle(item("leader", keys.leader(RUN), leader_ref(sc, 0), "b0"))
+    return w, out, now, plant
+
+
+def one_tick(w: World, sc, poses: dict[int, tuple[float, float, float]], u=(0.1, 0.2), robots=(1, 2, 3, 4)) -> None:
+    """The robots in ``poses`` report where they are, ``robots`` send their control, the next reference comes."""
+    for i, pose in poses.items():
+        w.handle(odom(i, pose))
+    for i in robots:
+        w.handle(control(i, w.k, u))
+    w.handle(item("leader", keys.leader(RUN), leader_ref(sc, w.k + 1), "b0"))
+
+
+def test_a_plant_holds_tick_0_until_it_is_ready_then_gives_the_poses_and_takes_the_applied_controls():
+    sc = short("paper-limits", 0.1)
+    w, out, now, plant = plant_world(sc)
+    subs = w.subscriptions()
+    assert subs[-1].key_expr == "robots/*/odom" and not subs[-1].key_expr.startswith(keys.prefix(RUN))
+    assert not out.of(wire.Clock), "every process and the reference are there, but the plant is not ready"
+    for i in (1, 2, 3):
+        w.handle(odom(i, (float(i), 0.0, 0.0)))
+    w.handle(odom(0, (0.0, 0.0, 0.0), key="robots/x/odom"))
+    w.handle(odom(9, (0.0, 0.0, 0.0)))
+    assert not out.of(wire.Clock) and w.rejected["bad_odometry"] == 1 and w.rejected["unknown_robot"] == 1
+    w.handle(odom(4, (4.0, 0.5, 1.0)))
+    (c0,) = out.of(wire.Clock)
+    assert c0.poses == ((1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (3.0, 0.0, 0.0), (4.0, 0.5, 1.0))
+    poses1 = {1: (1.5, 0.1, 0.0), 2: (2.5, 0.1, 0.0), 3: (3.5, 0.1, 0.0), 4: (4.5, 0.6, 1.0)}
+    one_tick(w, sc, poses1, u=(50.0, 50.0))  # far beyond [limits]
+    (a0,) = out.of(wire.Applied)
+    assert plant.applied == [(0, [list(u) for u in a0.u])], "the plant gets exactly what was applied"
+    assert all(abs(v) <= sc.limits.v_max and abs(om) <= sc.limits.omega_max for v, om in a0.u)
+    assert a0.cmd[0] == (50.0, 50.0) and a0.u[0] != (50.0, 50.0)
+    assert out.of(wire.Clock)[1].poses == tuple(poses1.values()), "tick 1's poses are the plant's, not an integration"
+
+
+def test_a_robot_the_plant_cannot_drive_is_out_like_a_dead_follower_and_rejoins_when_it_can():
+    sc = short("paper", 0.5)
+    w, out, now, plant = plant_world(sc)
+    here = {i: (float(i), 0.0, 0.0) for i in range(1, 5)}
+    without_3 = {i: p for i, p in here.items() if i != 3}
+    for i, pose in here.items():
+        w.handle(odom(i, pose))
+    for _ in range(3):
+        one_tick(w, sc, here)
+    now.t += 1.5  # robot 3's odometry stops; the others keep coming
+    one_tick(w, sc, without_3)
+    k_out = w.k
+    (fault,) = out.events("fault")
+    assert fault.detail == {"robot": 3, "tick": k_out, "cause": "odometry_stale"}
+    assert out.of(wire.Clock)[-1].alive == (True, True, False, True) and w.barrier.waiting == {1, 2, 4}
+    one_tick(w, sc, without_3)  # its follower still speaks: counted, not readmitted while the plant cannot drive it
+    assert w.rejected["dead_robot"] == 1 and not out.events("rejoined")
+    assert out.of(wire.Applied)[-1].u[2] == (0.0, 0.0) and plant.applied[-1][1][2] == [0.0, 0.0]
+    one_tick(w, sc, here)  # its odometry is back (and its control of this tick is refused: it was out)
+    (rejoin,) = out.events("rejoined")
+    assert rejoin.detail == {"robot": 3, "from_tick": k_out, "to_tick": w.k}
+    assert out.of(wire.Clock)[-1].alive == (True,) * 4
+    while not w.reason:
+        one_tick(w, sc, here)
+    (done,) = out.of(wire.Done)
+    assert done.reason == "completed" and done.code == exits.DEGRADED and plant.stopped == ["completed"]
+    rep = out.of(wire.Report)[-1]
+    assert rep.extra["outages"] == [{"robot": 3, "from_tick": k_out, "to_tick": rejoin.detail["to_tick"]}]
+    assert set(rep.extra["plant"]["pose_age_s"]) == {"1", "2", "3", "4"}
+
+
+@pytest.mark.parametrize("end", ["startup_timeout", "interrupted", "leader_lost", "closed"])
+def test_every_end_of_the_run_stops_the_plant_once(end):
+    sc = short("paper", 0.5)
+    w, out, now, plant = plant_world(sc, startup_timeout=5.0)
+    if end == "startup_timeout":
+        w.handle(odom(1, (0.0, 0.0, 0.0)))
+        now.t += 6.0
+        w.on_time()
+        (ev,) = out.events("startup_timeout")
+        assert ev.detail["missing"] == ["odometry of robot 2", "odometry of robot 3", "odometry of robot 4"]
+        assert out.of(wire.Done)[0].code == exits.ABORTED
+    else:
+        for i in range(1, 5):
+            w.handle(odom(i, (float(i), 0.0, 0.0)))
+        assert out.of(wire.Clock)
+        if end == "interrupted":
+            w.stop()  # SIGINT or SIGTERM
+            assert out.of(wire.Done)[0].code == exits.INTERRUPTED
+        elif end == "leader_lost":
+            w.handle(token("leader", 0, "b0", present=False))
+            now.t += 0.5
+            w.on_time()
+        else:
+            assert not plant.stopped
+    w.close()  # the process leaves (after the loop, or on an error in it)
+    w.close()
+    assert plant.stopped == [end]
+
+
+def test_the_realtime_barrier_drives_a_plant_through_the_same_seam():
+    from chatterfree.world.realtime import RealtimeConfig, realtime_world
+    from support.roles import ScriptedPlant
+
+    sc = short("paper", 0.1)
+    out, now = Outbox(), Clock()
+    plant = ScriptedPlant(sc.n, now, stale_after=0.05)
+    w = realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=now, realtime=RealtimeConfig(), plant=plant)
+    for who in [token("leader", 0, "b0"), *(token("follower", i, f"d{i}") for i in range(1, 5)),
+                item("leader", keys.leader(RUN), leader_ref(sc, 0), "b0"), *(odom(i, (float(i), 0.0, 0.0)) for i in range(1, 5))]:
+        w.handle(who)
+    for k in range(3):
+        for i in range(1, 5):
+            w.handle(odom(i, (float(i), 0.1 * k, 0.0)))
+            w.handle(control(i, k))
+        w.handle(item("leader", keys.leader(RUN), leader_ref(sc, k + 1), "b0"))
+        now.t = w.deadline()  # type: ignore[assignment]
+        w.on_time()
+    assert [k for k, _u in plant.applied] == [0, 1, 2] and out.of(wire.Clock)[-1].poses[0] == (1.0, 0.2, 0.0)
+    assert [a.source for a in out.of(wire.Applied)] == [("on_time",) * 4] * 3
+    rep = w.report().extra
+    assert "realtime" in rep and "plant" in rep and not out.events("fault")
+
+
+def test_inputs_outside_the_run_reach_the_loop_bounded_and_without_waking_it():
+    """runtime.inputs on a stand-in Link: a key outside the run is subscribed on the session with
+    a callback that only appends; the loop takes its samples first, then waits on the Link for at
+    most OUTSIDE_POLL_S."""
+    import time
+
+    from chatterfree.runtime.inputs import OUTSIDE_POLL_S, Inputs
+    from chatterfree.runtime.role import Sub
+
+    class Sample:
+        def __init__(self, key: str, payload: bytes) -> None:
+            self.key_expr, self.source_info = key, None
+            self.payload = type("P", (), {"to_bytes": lambda _s: payload})()
+
+    class Session:
+        def __init__(self) -> None:
+            self.subscribers: dict[str, object] = {}
+
+        def declare_subscriber(self, key: str, callback) -> object:
+            self.subscribers[key] = callback
+            return object()
+
+    class StandIn:
+        run_id = RUN
+
+        def __init__(self) -> None:
+            self.session, self.waits, self.declared = Session(), [], []
+
+        def channel(self, key, tag, **kw) -> None:
+            self.declared.append((key, tag))
+
+        def recv(self, wait_on, deadline):
+            self.waits.append(deadline)
+            return None
+
+        def drain(self) -> list:
+            return []
+
+    link = StandIn()
+    inputs = Inputs(link).declare([Sub(keys.clock(RUN), "clock", "ring"), Sub("robots/*/odom", "odom", "ring", capacity=2)])  # type: ignore[arg-type]
+    assert link.declared == [(keys.clock(RUN), "clock")] and list(link.session.subscribers) == ["robots/*/odom"]
+    deliver = link.session.subscribers["robots/*/odom"]
+    for n in range(3):
+        deliver(Sample(f"robots/{n}/odom", b"%d" % n))  # type: ignore[operator]
+    assert inputs.dropped_outside == 1
+    first = inputs.recv("clock", None)
+    assert first is not None and first.key == "robots/1/odom" and first.tag == "odom"  # the ring kept the newest two
+    assert [it.payload for it in inputs.drain()] == [b"2"]
+    t0 = time.monotonic()
+    assert inputs.recv("clock", t0 + 60.0) is None and t0 <= link.waits[-1] <= time.monotonic() + OUTSIDE_POLL_S
+    with pytest.raises(ValueError, match="samples only"):
+        Inputs(link).declare([Sub("robots/*", "t", "tokens")])  # type: ignore[arg-type]

@@ -21,6 +21,7 @@ from chatterfree.transport.session import SecureIdentity, TransportError, open_s
 
 from . import exits
 from .exits import RunAborted, UsageError
+from .inputs import Inputs
 from .role import Role, run
 from .say import say
 from .stopflag import StopFlag
@@ -127,33 +128,26 @@ class LinkOutbox:
 
 def run_process(cfg: RoleConfig, build: Callable[[RoleConfig, RunSetup, LinkOutbox, Link], Role], *,
                 session: dict[str, object] | None = None, linger_s: float = 0.0) -> int:
-    """Run one role in this process until it finishes; returns its exit code.
+    """Run one role in this process until it finishes; returns its exit code. The role's
+    :meth:`~.role.Role.close` runs on every way out, before the session closes.
 
     ``session``: zenoh config keys of this role. ``linger_s``: how long the session stays open
     after the role's last message (the world's done must reach everyone before its router goes).
     """
     stop = StopFlag()
     link = connect(cfg.connection, cfg.startup_timeout, session)
+    role: Role | None = None
     try:
         setup = fetch_run(link, cfg.startup_timeout, stop=lambda: bool(stop))
         if setup.setting("over", None) is not None:
             say(f"run {link.run_id!r} is over ({setup.setting('over', '')}): nothing to do")
             return exits.OK
         role = build(cfg, setup, LinkOutbox(link), link)
-        for sub in role.subscriptions():
-            if sub.mode in ("channel", "ring", "recover"):
-                link.channel(sub.key_expr, sub.tag, capacity=sub.capacity, ring=sub.mode == "ring", recover=sub.mode == "recover",
-                             history=sub.history)
-            elif sub.mode == "watch":
-                link.watch(sub.key_expr, sub.tag)
-            elif sub.mode == "tokens":
-                link.watch_liveliness(sub.key_expr, sub.tag, history=True)
-            else:
-                raise ValueError(f"unknown subscription mode {sub.mode!r}")
+        inputs = Inputs(link).declare(role.subscriptions())
         role.start()
         if not role.finished:
             link.declare_token(keys.alive(link.run_id, role.role, cfg.id, link.zid))
-        code = run(role, link.recv, link.drain, link.take_all, lambda: bool(stop))
+        code = run(role, inputs.recv, inputs.drain, link.take_all, lambda: bool(stop))
         rep = None if role.reported else role.report()
         if rep is not None:
             try:
@@ -166,5 +160,7 @@ def run_process(cfg: RoleConfig, build: Callable[[RoleConfig, RunSetup, LinkOutb
     except KeyboardInterrupt:
         return exits.INTERRUPTED
     finally:
+        if role is not None:
+            role.close()
         link.close()
         sys.stdout.flush()

@@ -21,7 +21,7 @@ from . import exits
 from .held import Held
 from .rejections import Rejections
 
-__all__ = ["Sub", "Outbox", "Role", "run", "PUT", "DELETE", "DEFER"]
+__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "PUT", "DELETE", "DEFER"]
 
 DEFER = "defer"  # Role.screen: not yet known whether to take it (kept until redo_deferred)
 
@@ -32,7 +32,8 @@ class Sub:
     samples only), ``recover`` (every sample, missed ones fetched again from the publisher's
     cache, possibly out of order), ``watch`` (rare, other sessions only) or ``tokens``
     (liveliness changes). ``history``: a channel that joins late gets the publisher's last
-    samples first."""
+    samples first. A key outside the run's (another system's topic) takes samples only
+    (``channel``, ``ring``, ``watch``; see :mod:`.inputs`)."""
 
     key_expr: str
     tag: str
@@ -46,6 +47,13 @@ class Outbox(Protocol):
 
     def send(self, key: str, msg: wire.Message) -> None: ...
 
+
+class _Nowhere:
+    def send(self, key: str, msg: wire.Message) -> None:
+        raise RuntimeError(f"this role publishes nothing, yet sent a {msg.KIND} on {key}")
+
+
+NOWHERE: Outbox = _Nowhere()  # the outbox of a role that only watches
 
 Handler = Callable[[Any, Item], None]
 
@@ -170,6 +178,9 @@ class Role:
     def report(self) -> wire.Report | None:
         """This process's end-of-run report, or None for none."""
         return None
+
+    def close(self) -> None:
+        """The process is leaving (after the loop, or on an error in it), its session still open."""
 
 
 def run(role: Role, recv: Callable[[str | None, float | None], Item | None], drain: Callable[[], list[Item]],

@@ -25,29 +25,34 @@ how long after its boundary its clock went out; a lateness over one period is an
 *overrun*, after which the schedule restarts from now (the world does not race to catch
 up). The world's report carries the distributions (median, p99, max, in ms) and counts.
 No trajectory hash equality is expected in this mode.
+
+This is a tick barrier (:class:`RealtimeBarrier`) of the one world: the world's membership,
+plant and end of the run are the lockstep's.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from chatterfree.consensus.scenario import Scenario
 from chatterfree.runtime.process import RoleConfig, RunSetup, run_process
-from chatterfree.runtime.role import Outbox, Sub
+from chatterfree.runtime.role import Outbox
 from chatterfree.transport import wire
-from chatterfree.transport.link import Item, Link
+from chatterfree.transport.link import Link
 
+from .barrier import Judgement, TickBarrier, Verdict
 from .lockstep import World, WorldConfig
-from .lockstep import build as build_lockstep
+from .lockstep import build as build_world
+from .plant import Plant
 
-__all__ = ["RealtimeConfig", "RealtimeWorld", "distribution_ms", "main"]
+__all__ = ["RealtimeConfig", "RealtimeBarrier", "realtime_world", "distribution_ms", "main"]
 
 PUBLISHED_KEPT = 4096  # ticks whose clock publication time is kept for measuring ages
 
@@ -68,16 +73,20 @@ def distribution_ms(samples_s: array | list[float]) -> dict[str, float | int | N
             "max_ms": float(ms.max()), "mean_ms": float(ms.mean())}
 
 
-class RealtimeWorld(World):
-    def __init__(self, cfg: WorldConfig, sc: Scenario, out: Outbox, *, realtime: RealtimeConfig,
-                 now: Callable[[], float] = time.monotonic, observed: Callable[[str], bool] = lambda key: False) -> None:
-        super().__init__(cfg, sc, out, now=now, observed=observed)
+class RealtimeBarrier(TickBarrier):
+    """Tick k closes at its wall-clock boundary with whatever has arrived."""
+
+    leader_mode = "watch"  # a reference's arrival wakes the loop at once: one that came in time is never taken after the boundary
+
+    def __init__(self, sc: Scenario, deadline: float, now: Callable[[], float], *, realtime: RealtimeConfig,
+                 first_tick: int = 0, hats: list[tuple[float, float]] | None = None) -> None:
+        super().__init__(sc, deadline, now, first_tick=first_tick, hats=hats)
         if not (math.isfinite(realtime.speed) and realtime.speed > 0):
             raise ValueError(f"speed must be > 0, got {realtime.speed}")
         n = sc.n
         self.speed = realtime.speed
         self.period = sc.dt / realtime.speed
-        self.max_missed = realtime.max_missed or max(1, math.ceil(cfg.deadline / self.period))
+        self.max_missed = realtime.max_missed or max(1, math.ceil(deadline / self.period))
         self.t0 = 0.0  # the boundary of tick 0 (moved forward after an overrun)
         self.published: dict[int, float] = {}
         self.ages = [array("d") for _ in range(n)]
@@ -100,7 +109,7 @@ class RealtimeWorld(World):
     def boundary(self, k: int) -> float:
         return self.t0 + k * self.period
 
-    def begin_tick(self, k: int) -> None:
+    def begin(self, k: int) -> wire.LeaderRef:
         now = self.now()
         if k == 0:
             self.t0 = now
@@ -112,48 +121,28 @@ class RealtimeWorld(World):
         self.ref_now = self.refs.get(k)
         self.arrived[:] = False
         self.on_time_cmd = [None] * self.sc.n
-        super().begin_tick(k)
-        if self.k != k or self.reason:
-            return
+        return super().begin(k)
+
+    def open(self, k: int, alive: np.ndarray) -> None:
+        super().open(k, alive)
         self.published[k] = self.now()
         self.published.pop(k - PUBLISHED_KEPT, None)
         self.tick_deadline = self.boundary(k + 1)
 
-    def subscriptions(self) -> list[Sub]:
-        """As in lockstep, but the leader's reference is a watch: its arrival wakes the loop at
-        once, so a reference that came in time is never taken after the boundary."""
-        return [Sub(s.key_expr, s.tag, "watch") if s.tag == "leader" else s for s in super().subscriptions()]
+    def ready(self) -> bool:
+        return False  # a real-time tick ends at its boundary, not when everything is in
 
-    def maybe_end_tick(self) -> None:
-        """A real-time tick ends at its boundary, not when everything is in."""
+    def overdue(self) -> bool:
+        return self.now() >= self.tick_deadline  # what is handled after the boundary is late
 
-    def handle(self, item: Item) -> None:
-        # a boundary that passed while items were queued comes first: what is handled now is late
-        if self.k >= 0 and not self.reason and not self.finished and self.now() >= self.tick_deadline:
-            self.close_tick()
-        super().handle(item)
+    def due(self) -> float:
+        # the tick closes at its boundary, whoever has answered: no extra grace for a late
+        # leader (the reference is held instead)
+        return self.tick_deadline
 
-    def deadline(self) -> float | None:
-        # a real-time tick closes at its boundary, whoever has answered: the lockstep's extra
-        # grace for a late leader (all controls in) does not apply, the reference is held instead
-        if self.k >= 0 and not self.reason and not self.finished:
-            return self.tick_deadline if self.core_lost is None else min(self.tick_deadline, self.core_lost[1])
-        return super().deadline()
-
-    def on_time(self) -> None:
-        if self.finished:
-            return
-        lost = self.core_lost is not None and self.now() >= self.core_lost[1]
-        if self.k >= 0 and not self.reason and not lost:
-            if self.now() >= self.tick_deadline:
-                self.close_tick()
-            return
-        super().on_time()
-
-    # ------------------------------------------------------------------ messages
-    def on_control(self, msg: wire.Control, item: Item) -> None:
+    # ------------------------------------------------------------------ inputs
+    def control(self, msg: wire.Control, *, mine: bool, alive: bool) -> Verdict:
         i = msg.id
-        mine = self.own_control.get(item.key) == i and item.source is not None and item.source == self.controller.get(i)
         if mine and self.k >= 0:
             sent = self.published.get(msg.k)
             if sent is not None:
@@ -161,38 +150,41 @@ class RealtimeWorld(World):
             if msg.k < self.k:
                 self.late_arrivals[i - 1] += 1
                 self.arrived[i - 1] = True
-                if not self.alive[i - 1]:
-                    self.rejoining.add(i)  # fell far behind, or stopped and continued: readmitted at the next tick
-                    return
+                if not alive:
+                    return Verdict(rejoin=True)  # fell far behind, or stopped and continued: readmitted at the next tick
                 newest = self.newest[i - 1]
                 applied = self.applied_tick[i - 1]
                 if (newest is None or msg.k > newest[0]) and (applied is None or msg.k > applied):
                     self.newest[i - 1] = (msg.k, msg.u, msg.u0_hat)
-                return
+                return Verdict()
         waiting = i in self.waiting
-        super().on_control(msg, item)
+        verdict = self.take(msg, mine=mine, alive=alive)
         if mine and waiting and i not in self.waiting:
             self.arrived[i - 1] = True
             self.on_time_cmd[i - 1] = msg.u
+        return verdict
 
-    def on_leader(self, msg: wire.LeaderRef, item: Item) -> None:
+    def stale_reference(self, msg: wire.LeaderRef) -> bool:
         if self.k >= 0 and msg.k <= self.k:
             self.leader_late += 1  # its tick already began with the reference held
-            return
-        super().on_leader(msg, item)
+            return True
+        return False
 
     # ------------------------------------------------------------------ the boundary
-    def close_tick(self) -> None:
-        """Tick k's boundary: pick each robot's control, hold what is missing, integrate."""
-        k, n = self.k, self.sc.n
+    def judge(self, alive: np.ndarray) -> Judgement:
+        """Tick k's boundary: a robot silent for max_missed ticks is out, then the tick closes."""
         self.missed_run = np.where(self.arrived, 0, self.missed_run + 1)
-        for silent in np.nonzero((self.missed_run >= self.max_missed) & self.alive)[0].tolist():
-            self.mark_dead(silent + 1, "missed_ticks")
+        silent = np.nonzero((self.missed_run >= self.max_missed) & alive)[0]
+        return Judgement([int(idx) + 1 for idx in silent], "missed_ticks", "close")
+
+    def close(self, alive: np.ndarray, previous: np.ndarray) -> None:
+        """Pick each robot's control, hold what is missing."""
+        k = self.k
         sources: list[str] = []
         ticks: list[int | None] = []
-        for idx in range(n):
+        for idx in range(self.sc.n):
             newest, self.newest[idx] = self.newest[idx], None
-            if not self.alive[idx]:
+            if not alive[idx]:
                 what, tick = "stopped", None
                 self.commanded[idx] = np.nan
             elif idx + 1 not in self.waiting:
@@ -204,7 +196,7 @@ class RealtimeWorld(World):
                     self.hats[idx] = newest[2]
             elif self.applied_tick[idx] is not None:
                 what, tick = "held", self.applied_tick[idx]
-                self.commanded[idx] = self.previous[idx]
+                self.commanded[idx] = previous[idx]
             else:
                 what, tick = "stopped", None  # no control yet
             if tick is not None:
@@ -217,16 +209,14 @@ class RealtimeWorld(World):
         if k + 1 not in self.refs and self.ref_now is not None:
             self.refs[k + 1] = dataclasses.replace(self.ref_now, k=k + 1)  # the leader's reference held
             self.leader_held += 1
-        self.end_tick()
 
-    def applied_message(self, k: int, applied: np.ndarray) -> wire.Applied:
+    def applied(self, k: int, applied: np.ndarray) -> wire.Applied:
         cmd = tuple(self.on_time_cmd)
         u: tuple[tuple[float, float], ...] = tuple((float(v), float(w)) for v, w in applied.tolist())
         return wire.Applied(k=k, u=u, cmd=cmd, source=self.sources, control_tick=self.control_ticks)
 
     # ------------------------------------------------------------------ the report
-    def report(self) -> wire.Report:
-        rep = super().report()
+    def report(self) -> dict[str, object]:
         per_robot = []
         for idx in range(self.sc.n):
             per_robot.append({"robot": idx + 1, "control_age": distribution_ms(self.ages[idx]),
@@ -235,15 +225,20 @@ class RealtimeWorld(World):
         stats = {"speed": self.speed, "period_ms": self.period * 1e3, "max_missed": self.max_missed, "per_robot": per_robot,
                  "world": {"overruns": self.overruns, "lateness": distribution_ms(self.lateness)},
                  "leader": {"held": self.leader_held, "late": self.leader_late}}
-        return wire.report("world", 0, self.rejected.as_dict(), {**rep.extra, "realtime": stats})
+        return {"realtime": stats}
+
+
+def realtime_world(cfg: WorldConfig, sc: Scenario, out: Outbox, *, realtime: RealtimeConfig, now: Callable[[], float],
+                   plant: Plant | None = None) -> World:
+    """A world on the wall clock (the unit tests' way to build one)."""
+    return World(cfg, sc, out, now=now, barrier=partial(RealtimeBarrier, realtime=realtime), plant=plant)
 
 
 def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link) -> World:
     """The world process of ``chatterfree world --realtime``: the lockstep world's settings, on the wall clock."""
-    base = build_lockstep(cfg, setup, out, link)
     missed = cfg.extra.get("max_missed")
     rt = RealtimeConfig(speed=float(str(cfg.extra.get("speed", 1.0))), max_missed=None if missed is None else int(str(missed)))
-    return RealtimeWorld(base.cfg, setup.scenario, out, realtime=rt, observed=base.observed)
+    return build_world(cfg, setup, out, link, barrier=partial(RealtimeBarrier, realtime=rt))
 
 
 def main(cfg: RoleConfig) -> int:
