@@ -130,6 +130,61 @@ def test_world_deadline_marks_only_the_late_robot_dead_after_draining():
     assert out.of(wire.Clock)[-1].alive == (True, True, False, True)
 
 
+def drive_loop(w: World, now: Clock, script) -> None:
+    """runtime.role.run on a script: each step is what one recv returns (an Item, or None after
+    moving the clock); nothing is queued behind it. The loop ends when the script does."""
+    from chatterfree.runtime.role import run
+
+    steps = iter(script)
+
+    def recv(wait_on, deadline):
+        step = next(steps, None)
+        if step is None:
+            w.finish(w.exit_code)
+            return None
+        return step(deadline) if callable(step) else step
+
+    run(w, recv, lambda: [], lambda tag: [], lambda: False)
+
+
+@pytest.mark.parametrize("late, dead", [(0.0, [3, 4]), (1.0, [])])
+def test_a_world_that_was_itself_away_does_not_charge_the_robots(late, dead):
+    """The world stopped (SIGSTOP) while waiting: its loop notices the deadline ``late`` s after
+    it fell, and the controls of robots 3 and 4 are still in the transport's receive path. A
+    world that was there all along judges them late; one that was away gives them a whole
+    deadline from its return, and takes them."""
+    sc = short()
+    w, out, now = started_world(sc)
+    w.handle(item("leader", keys.leader(RUN), leader_ref(sc, 1), "b0"))
+    w.handle(control(1, 0))
+    w.handle(control(2, 0))
+
+    def wake(deadline):
+        now.t = deadline + late
+        return None
+
+    drive_loop(w, now, [wake, control(3, 0), control(4, 0)])
+    assert [e.detail["robot"] for e in out.events("fault")] == dead
+    assert out.of(wire.Applied)[0].cmd[2] == (None if dead else (0.1, 0.2))
+
+
+def test_an_absent_world_restarts_a_deadline_once_per_tick():
+    """Bounded: a world that finds itself late again in the same tick judges."""
+    sc = short()
+    w, out, now = started_world(sc)
+    first = w.deadline()
+    seen = []
+
+    def wake(deadline):
+        seen.append((deadline, len(out.events("fault"))))
+        now.t = deadline + 1.0
+        return None
+
+    drive_loop(w, now, [wake, wake])
+    assert seen == [(first, 0), (first + 1.0 + 2.0, 0)]  # a whole deadline from the return, then judged
+    assert [e.detail["robot"] for e in out.events("fault")] == [1, 2, 3, 4]
+
+
 def test_world_process_exit_then_rejoin_at_the_next_tick():
     sc = short()
     w, out, _ = started_world(sc)

@@ -21,9 +21,12 @@ from . import exits
 from .held import Held
 from .rejections import Rejections
 
-__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "PUT", "DELETE", "DEFER"]
+__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "PUT", "DELETE", "DEFER", "ABSENT_AFTER_S"]
 
 DEFER = "defer"  # Role.screen: not yet known whether to take it (kept until redo_deferred)
+#: a deadline the loop notices this long after it fell: the process was not running meanwhile
+#: (SIGSTOP, a paused VM, a scheduling stall), it was not merely waiting
+ABSENT_AFTER_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,12 @@ class Role:
     def on_time(self) -> None:
         """The deadline passed; everything that had arrived was handled first."""
 
+    def absent(self, late_s: float) -> None:
+        """The loop noticed the deadline ``late_s`` after it fell: this process was not running
+        for at least that long, so what others sent meanwhile may still be on its way through
+        the transport. Called before :meth:`on_time`; a role whose deadline judges others
+        moves it."""
+
     def stop(self) -> None:
         """SIGINT or SIGTERM: end as soon as the role can, with the interrupted exit code."""
         self.finish(exits.INTERRUPTED)
@@ -186,7 +195,8 @@ class Role:
 def run(role: Role, recv: Callable[[str | None, float | None], Item | None], drain: Callable[[], list[Item]],
         take_all: Callable[[str], list[Item]], stop: Callable[[], bool]) -> int:
     """The loop every role process runs: take the next item and hand it to the role; at the
-    role's deadline, first hand it everything that has arrived, then let it judge."""
+    role's deadline, first hand it everything that has arrived, then let it judge. A deadline
+    noticed more than ABSENT_AFTER_S late tells the role it was absent (:meth:`Role.absent`)."""
     stopping = False
     while not role.finished:
         if stop() and not stopping:
@@ -194,8 +204,12 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
             role.stop()
             if role.finished:
                 break
-        item = recv(role.waiting_on, role.deadline())
+        due = role.deadline()
+        item = recv(role.waiting_on, due)
         if item is None:
+            late = 0.0 if due is None else role.now() - due
+            if late > ABSENT_AFTER_S:
+                role.absent(late)
             for queued in drain():
                 role.handle(queued)
             role.flush()

@@ -146,6 +146,9 @@ class TickBarrier:
     def close(self, alive: np.ndarray, previous: np.ndarray) -> None:
         """The tick ends with what is there (after a ``close`` judgement)."""
 
+    def absent(self) -> None:
+        """The world itself was not running for a while (stopped, paused, starved)."""
+
     def applied(self, k: int, applied: np.ndarray) -> wire.Applied:
         """``applied`` k: what was integrated, and what each follower commanded for tick k."""
         cmd = tuple(None if math.isnan(c[0]) else (float(c[0]), float(c[1])) for c in self.commanded)
@@ -159,7 +162,18 @@ class TickBarrier:
 class LockstepBarrier(TickBarrier):
     """Tick k ends once every live robot's control of tick k and the leader's reference of
     tick k+1 are in. At ``--deadline`` the robots still missing are out; with every control in,
-    a missing reference gets LEADER_GRACE_S more, then the run ends (``leader_lost``)."""
+    a missing reference gets LEADER_GRACE_S more, then the run ends (``leader_lost``).
+
+    The deadline counts time the world was there to receive. A world that finds it was absent
+    (its loop noticed the deadline late) cannot tell when its absence began, nor what is still
+    on its way to it through the transport: the robots get a whole deadline again from its
+    return, once per tick (a world starved every time it looks still judges at the second).
+    """
+
+    def __init__(self, sc: Scenario, deadline: float, now: Callable[[], float], *, first_tick: int = 0,
+                 hats: list[tuple[float, float]] | None = None) -> None:
+        super().__init__(sc, deadline, now, first_tick=first_tick, hats=hats)
+        self.restarted = -1  # the tick whose deadline was restarted after an absence
 
     def ready(self) -> bool:
         return not self.waiting and self.k + 1 in self.refs
@@ -175,3 +189,8 @@ class LockstepBarrier(TickBarrier):
         if self.waiting:
             return Judgement(sorted(self.waiting), "deadline")
         return Judgement([], then=None if self.k + 1 in self.refs else "leader_lost")
+
+    def absent(self) -> None:
+        if self.restarted != self.k:
+            self.restarted = self.k
+            self.tick_deadline = self.now() + self.deadline_s

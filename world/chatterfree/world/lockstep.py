@@ -223,6 +223,10 @@ class World(Role):
         else:
             self.judge()
 
+    def absent(self, late_s: float) -> None:
+        if self.k >= 0 and not self.reason:
+            self.barrier.absent()
+
     def stop(self) -> None:
         if self.reason:  # already over: leave now
             self.finish(self.ending.code)
