@@ -862,3 +862,128 @@ def test_inputs_outside_the_run_reach_the_loop_bounded_and_without_waking_it():
     assert inputs.recv("clock", t0 + 60.0) is None and t0 <= link.waits[-1] <= time.monotonic() + OUTSIDE_POLL_S
     with pytest.raises(ValueError, match="samples only"):
         Inputs(link).declare([Sub("robots/*", "t", "tokens")])  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- the tools' watches on the role loop
+def world_clock(sc, k: int) -> wire.Clock:
+    w, wout, _ = started_world(sc)
+    return dataclasses.replace(wout.of(wire.Clock)[0], k=k)
+
+
+def test_serve_watches_the_run_and_leaves_with_its_code_once_everyone_is_gone(capsys):
+    from chatterfree.orchestrator.launch.serve import ServedConfig, ServeWatch
+
+    sc = short()
+    now = Clock()
+    config = ServedConfig(sc, record=True)
+    sw = ServeWatch(RUN, sc, config, idle_timeout=120.0, grace=60.0, now=now)
+    assert [s.tag for s in sw.subscriptions()] == ["done", "clock", "alive"]
+    for who in (token("world", 0, "a0"), token("leader", 0, "b0")):
+        feed(sw, who)
+    done = wire.done(sc.ticks, "0" * 64, "completed", [r.pose for r in sc.robots], [0.0] * 5, exits.DEGRADED)
+    feed(sw, item("done", keys.done(RUN), b"\x00bad", "a0"), item("done", keys.done(RUN), done, "ee"))
+    assert sw.done is None and "ignored a malformed done message" in capsys.readouterr().out
+    feed(sw, item("done", keys.done(RUN), done, "a0"))
+    assert sw.done == done and not sw.finished
+    assert wire.decode(config(), wire.RunConfig).settings["over"] == "completed"  # a process started late ends at once
+    feed(sw, token("leader", 0, "b0", present=False))
+    assert not sw.finished  # the world is still there
+    feed(sw, token("world", 0, "a0", present=False))
+    assert sw.finished and sw.exit_code == exits.DEGRADED
+    assert "done after" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("how, code, said", [
+    ("idle", exits.ABORTED, "no world appeared for 120 s"),
+    ("world_lost", exits.ABORTED, "the world left without announcing done"),
+    ("signal", exits.INTERRUPTED, "interrupted"),
+    ("signal_after_done", exits.OK, "stopped while the others were leaving"),
+    ("grace", exits.OK, "still alive 60 s after the end: alive/leader/0/b0"),
+])
+def test_serve_ends_by_reason(how, code, said, capsys):
+    from chatterfree.orchestrator.launch.serve import ServedConfig, ServeWatch
+
+    sc = short()
+    now = Clock()
+    sw = ServeWatch(RUN, sc, ServedConfig(sc, record=True), idle_timeout=120.0, grace=60.0, now=now)
+    done = wire.done(sc.ticks, "0" * 64, "completed", [r.pose for r in sc.robots], [0.0] * 5, exits.OK)
+    if how != "idle":
+        feed(sw, token("world", 0, "a0"), token("leader", 0, "b0"))
+    if how in ("signal_after_done", "grace"):
+        feed(sw, item("done", keys.done(RUN), done, "a0"))
+    if how == "world_lost":
+        feed(sw, token("world", 0, "a0", present=False), token("leader", 0, "b0", present=False))
+        now.t += 0.5
+        sw.on_time()
+        assert not sw.finished  # its done may still be on its way
+    if how.startswith("signal"):
+        sw.stop()
+    else:
+        now.t = sw.deadline()  # type: ignore[assignment]
+        sw.on_time()
+    assert sw.finished and sw.exit_code == code
+    assert said in capsys.readouterr().out
+
+
+def test_the_live_view_draws_the_newest_tick_at_most_max_fps_and_ends_with_done():
+    from chatterfree.orchestrator.view.live import LiveConfig, LiveFollow, LiveViewer
+    from chatterfree.runtime.process import Connection, RunSetup
+
+    sc = short()
+    now = Clock()
+    viewer = LiveViewer(RunSetup(sc, wire.run_config(sc.source, sc.origin, record=True, settings={})))
+    lf = LiveFollow(viewer, LiveConfig(Connection(run=RUN), max_fps=10.0), RUN, now=now)
+    assert [s.tag for s in lf.subscriptions()] == ["clock", "applied", "event", "done", "world"]
+    feed(lf, item("clock", keys.clock(RUN), world_clock(sc, 0), "a0"))  # the first frame is due at once
+    for k in (1, 2, 3):
+        feed(lf, item("clock", keys.clock(RUN), world_clock(sc, k), "a0"))  # before the next frame: only the newest stays
+    assert viewer.stats.frames == 1 and lf.deadline() == pytest.approx(now.t + 0.1)
+    now.t += 0.1
+    lf.on_time()
+    lf.flush()
+    assert (viewer.stats.frames, viewer.stats.last_tick, viewer.stats.dropped) == (2, 3, 2)
+    feed(lf, item("event", keys.event(RUN), wire.event(3, "fault", "error", {"robot": 2}), "a0"))
+    assert viewer.stats.events == 1
+    feed(lf, item("done", keys.done(RUN), wire.done(9, "0" * 64, "completed", [r.pose for r in sc.robots], [0.0] * 5), "a0"))
+    assert lf.finished and lf.exit_code == exits.OK and viewer.stats.done and viewer.stats.last_tick == 9
+
+
+def test_the_live_view_ends_a_moment_after_the_world_goes_or_when_the_run_is_silent(capsys):
+    from chatterfree.orchestrator.view.live import LiveConfig, LiveFollow, LiveViewer
+    from chatterfree.runtime.process import Connection, RunSetup
+
+    sc = short()
+    for gone in (True, False):
+        now = Clock()
+        viewer = LiveViewer(RunSetup(sc, wire.run_config(sc.source, sc.origin, record=True, settings={})))
+        lf = LiveFollow(viewer, LiveConfig(Connection(run=RUN), idle_timeout=30.0), RUN, now=now)
+        if gone:
+            feed(lf, Item("world", keys.alive(RUN, "world", 0, "a0"), DELETE, None, 0))
+            assert lf.deadline() == pytest.approx(now.t + 1.0)
+        now.t = lf.deadline()  # type: ignore[assignment]
+        lf.on_time()
+        assert lf.finished and lf.exit_code == exits.OK
+    assert "no message of run 'unit' for 30 s" in capsys.readouterr().out
+
+
+def test_the_observer_waits_for_a_tick_or_the_end_on_the_role_loop():
+    from chatterfree.orchestrator.observe import Watch
+    from chatterfree.runtime.role import run
+
+    sc = short()
+    now = Clock()
+    watch = Watch(RUN, now=now)
+    queue = collections.deque([item("clock", keys.clock(RUN), world_clock(sc, k), "a0") for k in (3, 7, 5)])
+
+    def recv(wait_on, deadline):
+        if queue:
+            return queue.popleft()
+        now.t = deadline
+        return None
+
+    watch.until(lambda: watch.tick >= 7, now.t + 5.0)
+    run(watch, recv, lambda: [], lambda tag: [], lambda: False)
+    assert watch.tick == 7 and len(queue) == 1  # it stopped as soon as tick 7 was seen
+    watch.until(lambda: watch.done is not None, now.t + 5.0)
+    run(watch, recv, lambda: [], lambda tag: [], lambda: False)
+    assert watch.done is None and watch.tick == 7 and now.t == pytest.approx(105.0)  # the time ran out

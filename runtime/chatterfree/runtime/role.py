@@ -9,6 +9,7 @@ from a :class:`~chatterfree.transport.link.Link` in a process.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -75,6 +76,9 @@ class Role:
     #: to it. Every queued sample is decoded and screened (:meth:`screen`); the last one that
     #: passes reaches the handler at :meth:`flush`, the others are counted in ``skipped``.
     LATEST_ONLY: ClassVar[frozenset[str]] = frozenset()
+    #: a role without a watchdog behind its stop (a tool's watch) looks at the stop flag at least
+    #: this often: a wait on the Link returns only with an item or at its deadline
+    LOOK_S: ClassVar[float | None] = None
 
     def __init__(self, out: Outbox, ctx: wire.Ctx, now: Callable[[], float] = time.monotonic) -> None:
         self.out = out
@@ -205,7 +209,8 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
             if role.finished:
                 break
         due = role.deadline()
-        item = recv(role.waiting_on, due)
+        look = due if role.LOOK_S is None else min(math.inf if due is None else due, role.now() + role.LOOK_S)
+        item = recv(role.waiting_on, look)
         if item is None:
             late = 0.0 if due is None else role.now() - due
             if late > ABSENT_AFTER_S:

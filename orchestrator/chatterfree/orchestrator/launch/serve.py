@@ -18,6 +18,8 @@ Its exit code is the run's, as the world's ``done`` gives it: 0 ok, 3 degraded, 
 connects to. After ``done`` the run config it serves says the run is over, so a process
 started late (a follower restarted by compose) ends at once with 0 instead of waiting.
 
+Its watch is a role (:class:`ServeWatch`) on the one loop ``runtime.role.run``.
+
 With ``--secure DIR`` (the ``orchestrator`` credentials of ``chatterfree certs``) the router
 accepts TLS links only, demands a certificate of the run's CA from every client, and enforces
 the run's access-control rules (default deny). Listening beyond loopback without it needs
@@ -30,13 +32,18 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
-from chatterfree.runtime import exits as errors
+from chatterfree.runtime import exits
 from chatterfree.runtime.exits import RunAborted, UsageError
+from chatterfree.runtime.inputs import Inputs
 from chatterfree.runtime.process import encode_run_config
+from chatterfree.runtime.role import NOWHERE, Role, Sub
+from chatterfree.runtime.role import run as run_role
+from chatterfree.runtime.say import say
 from chatterfree.transport import keys, wire
-from chatterfree.transport.link import DELETE, PUT, Link
+from chatterfree.transport.link import Item, Link
 from chatterfree.transport.session import TransportError, open_session
 
 from .security import add_security_flags, check_endpoints, check_identity, check_listen
@@ -97,7 +104,7 @@ def run_serve(args) -> int:
 
 
 def _say(text: str) -> None:
-    print(f"serve: {text}", flush=True)
+    say(f"serve: {text}")
 
 
 class ServedConfig:
@@ -115,82 +122,119 @@ class ServedConfig:
         return self.payload
 
 
-def _serve_loop(bus: Link, sc, args, config: ServedConfig, stop: threading.Event, mode: str, where: list[str]) -> int:
+WORLD_DONE_GRACE_S = 1.0  # done and the world's DELETE travel on different paths: without done yet, look for it this long
+
+
+class ServeWatch(Role):
+    """What ``serve`` watches of the run it serves, on the one role loop: every token of the run,
+    the world's clock (activity) and its done. It publishes nothing."""
+
+    role = "orchestrator"
+    LOOK_S = 0.2
+
+    def __init__(self, run: str, sc: Any, config: ServedConfig, *, idle_timeout: float, grace: float,
+                 now: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(NOWHERE, wire.Ctx(robots=sc.n, edges=len(sc.edge_list)), now)
+        self.run_id, self.config, self.idle_timeout, self.grace = run, config, idle_timeout, grace
+        self.present: set[str] = set()
+        self.world_sessions: set[str] = set()
+        self.done: wire.Done | None = None
+        self.world_lost = False
+        self.ending_since: float | None = None
+        self.last_activity = now()
+        self.waiting_on = "clock"
+        self.on_tokens("alive", self.on_token)
+        self.on_raw("clock", self.on_clock)
+        self.on_raw("done", self.on_done)
+
+    def subscriptions(self) -> list[Sub]:
+        run = self.run_id
+        return [Sub(keys.done(run), "done", "watch"), Sub(keys.clock(run), "clock", "ring", capacity=4),
+                Sub(keys.alive_prefix(run), "alive", "tokens")]
+
+    def on_token(self, key: str, present: bool) -> None:
+        parsed = keys.parse_alive(self.run_id, key)
+        world = parsed is not None and parsed[0] == "world"
+        if present:
+            self.present.add(key)
+            self.last_activity = self.now()
+            if world and parsed is not None:
+                if not self.world_sessions:
+                    _say("world is up")
+                self.world_sessions.add(parsed[2])
+        else:
+            self.present.discard(key)
+            if world and self.world_sessions and self.ending_since is None:
+                self.world_lost = True
+                self.ending_since = self.now()
+        self.check()
+
+    def on_clock(self, item: Item) -> None:
+        self.last_activity = self.now()
+
+    def on_done(self, item: Item) -> None:
+        if self.done is not None or item.source not in self.world_sessions:
+            return
+        try:
+            self.done = wire.decode(item.payload, wire.Done, self.ctx)
+        except wire.WireError as exc:
+            _say(f"ignored a malformed done message: {exc}")
+            return
+        self.config.over(self.done)
+        if self.ending_since is None:
+            self.ending_since = self.now()
+        self.check()
+
+    def check(self) -> None:
+        """After the end: leave once every other token is gone, or at the grace's end."""
+        if self.ending_since is None or self.finished:
+            return
+        waited = self.now() - self.ending_since
+        if not self.present and (self.done is not None or waited >= WORLD_DONE_GRACE_S):
+            self.leave()
+        elif waited >= self.grace:
+            left = sorted(keys.strip_prefix(self.run_id, k) for k in self.present)
+            _say(f"still alive {self.grace:g} s after the end: {', '.join(left)}; leaving anyway")
+            self.leave()
+
+    def leave(self) -> None:
+        if self.done is None:
+            _say("the world left without announcing done" if self.world_lost else "no done message")
+            self.finish(exits.ABORTED)
+            return
+        d = self.done
+        _say(f"done after {d.k} ticks: {d.reason}, exit code {d.code} (trajectory sha256 {d.sha256})")
+        self.finish(d.code)
+
+    def deadline(self) -> float | None:
+        if self.ending_since is None:
+            return self.last_activity + self.idle_timeout
+        if self.done is None and self.now() < self.ending_since + WORLD_DONE_GRACE_S:
+            return self.ending_since + WORLD_DONE_GRACE_S
+        return self.ending_since + self.grace
+
+    def on_time(self) -> None:
+        if self.ending_since is not None:
+            self.check()
+        elif self.now() >= self.last_activity + self.idle_timeout:
+            _say(f"{'no clock from the world' if self.world_sessions else 'no world appeared'} for {self.idle_timeout:g} s; giving up")
+            self.finish(exits.ABORTED)
+
+    def stop(self) -> None:
+        if self.done is None:
+            _say("interrupted")
+            self.finish(exits.INTERRUPTED)
+            return
+        # the run had ended; only the wait for the others to leave was cut short
+        _say(f"stopped while the others were leaving; the run had ended at tick {self.done.k}: {self.done.reason}")
+        self.leave()
+
+
+def _serve_loop(bus: Link, sc: Any, args: Any, config: ServedConfig, stop: threading.Event, mode: str, where: list[str]) -> int:
     run = args.run
     bus.serve(keys.scenario(run), config)
-    bus.watch(keys.done(run), "done")
-    bus.channel(keys.clock(run), "clock", capacity=4, ring=True)
-    bus.watch_liveliness(keys.alive_prefix(run), "alive", history=True)
+    watch = ServeWatch(run, sc, config, idle_timeout=args.idle_timeout, grace=args.grace)
+    inputs = Inputs(bus).declare(watch.subscriptions())
     guard = "mutual TLS, access control" if args.secure else "no TLS"
     _say(f"run {run}: serving scenario {sc.name!r} ({sc.n} followers, {sc.ticks} ticks) as {mode} on {', '.join(where)} ({guard})")
-    present: set[str] = set()
-    world_sessions: set[str] = set()
-    world_seen = False
-    done: wire.Done | None = None
-    world_lost = False
-    ending_since: float | None = None
-    last_activity = time.monotonic()
-    while not stop.is_set():
-        now = time.monotonic()
-        if ending_since is not None:
-            # done and the world's DELETE travel on different callback threads: without
-            # done yet, look for it a moment longer
-            if not present and (done is not None or now - ending_since > 1.0):
-                break
-            if now - ending_since > args.grace:
-                left = sorted(keys.strip_prefix(run, k) for k in present)
-                _say(f"still alive {args.grace:g} s after the end: {', '.join(left)}; leaving anyway")
-                break
-        elif now - last_activity > args.idle_timeout:
-            what = "no clock from the world" if world_seen else "no world appeared"
-            _say(f"{what} for {args.idle_timeout:g} s; giving up")
-            return errors.ABORTED
-        item = bus.recv("clock", time.monotonic() + 0.2)
-        while item is not None:
-            if item.tag == "alive":
-                if item.payload == PUT:
-                    present.add(item.key)
-                    last_activity = time.monotonic()
-                    if _is_world(run, item.key):
-                        world_sessions.add(item.key.rsplit("/", 1)[1])
-                        if not world_seen:
-                            world_seen = True
-                            _say("world is up")
-                elif item.payload == DELETE:
-                    present.discard(item.key)
-                    if _is_world(run, item.key) and world_seen and ending_since is None:
-                        world_lost = True
-                        ending_since = time.monotonic()
-            elif item.tag == "clock":
-                last_activity = time.monotonic()
-            elif item.tag == "done" and done is None and item.source in world_sessions:
-                done = _decode_done(item.payload, sc)
-                if done is not None:
-                    config.over(done)
-                    if ending_since is None:
-                        ending_since = time.monotonic()
-            item = bus.poll()
-    if stop.is_set():
-        if done is None:
-            _say("interrupted")
-            return errors.INTERRUPTED
-        # the run had ended; only the wait for the others to leave was cut short
-        _say(f"stopped while the others were leaving; the run had ended at tick {done.k}: {done.reason}")
-    if done is None:
-        _say("the world left without announcing done" if world_lost else "no done message")
-        return errors.ABORTED
-    _say(f"done after {done.k} ticks: {done.reason}, exit code {done.code} (trajectory sha256 {done.sha256})")
-    return done.code
-
-
-def _is_world(run: str, key: str) -> bool:
-    parsed = keys.parse_alive(run, key)
-    return parsed is not None and parsed[0] == "world"
-
-
-def _decode_done(payload: bytes, sc) -> wire.Done | None:
-    try:
-        return wire.decode(payload, wire.Done, wire.Ctx(robots=sc.n, edges=len(sc.edge_list)))
-    except wire.WireError as exc:
-        _say(f"ignored a malformed done message: {exc}")
-        return None
+    return run_role(watch, inputs.recv, inputs.drain, bus.take_all, stop.is_set)

@@ -17,6 +17,7 @@ and declares no liveliness token, so the world neither waits for it nor misses i
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -31,12 +32,15 @@ from chatterfree.drawing.foxglove import FoxgloveFrames, channel_schemas
 from chatterfree.drawing.style import SceneGeometry
 from chatterfree.runtime import exits
 from chatterfree.runtime.exits import UsageError
+from chatterfree.runtime.inputs import Inputs
 from chatterfree.runtime.process import Connection, RunSetup, connect, fetch_run
+from chatterfree.runtime.role import NOWHERE, Role, Sub
+from chatterfree.runtime.role import run as run_role
 from chatterfree.runtime.stopflag import StopFlag
 from chatterfree.transport import keys, wire
-from chatterfree.transport.link import DELETE, Item, Link
+from chatterfree.transport.link import Item
 
-__all__ = ["LiveConfig", "LiveStats", "LiveViewer", "FoxgloveOut", "main"]
+__all__ = ["LiveConfig", "LiveStats", "LiveViewer", "LiveFollow", "FoxgloveOut", "main"]
 
 LATCHED = ("/events", "/events/detail")  # rare channels: a client that subscribes late gets the last message
 WORLD_LOST_GRACE_S = 1.0
@@ -215,65 +219,90 @@ class LiveViewer:
         self.stats.done = True
 
 
+class LiveFollow(Role):
+    """The live view's watch of a run, on the one role loop: ``clock`` and ``applied`` keep only
+    their newest sample until the next frame (at most ``max_fps`` a second of wall time),
+    events are drawn as they come, and the run's ``done`` is its last frame. It ends there, a
+    moment after the world's token goes without one, or after ``idle_timeout`` without any
+    message; it publishes nothing."""
+
+    role = "viewer"
+    LOOK_S = 0.1
+
+    def __init__(self, viewer: LiveViewer, cfg: LiveConfig, run: str, now: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(NOWHERE, viewer.ctx, now)
+        self.viewer, self.cfg, self.run_id = viewer, cfg, run
+        self.period = 1.0 / cfg.max_fps if cfg.max_fps > 0 else 0.0
+        self.pending: dict[str, Item] = {}  # the newest undrawn clock and applied (the ticks in between are counted as dropped by their k)
+        self.next_frame = self.last_seen = now()
+        self.ending_at: float | None = None
+        self.waiting_on = "clock"
+        self.on_raw("clock", self.keep)
+        self.on_raw("applied", self.keep)
+        self.on("event", wire.Event, self.on_event)
+        self.on("done", wire.Done, self.on_done)
+        self.on_tokens("world", self.on_world)
+
+    @staticmethod
+    def inputs(run: str) -> list[Sub]:
+        """Declared before the run config is fetched, so that nothing of the run is missed."""
+        return [Sub(keys.clock(run), "clock", "ring", capacity=8), Sub(keys.applied(run), "applied", "ring", capacity=8),
+                Sub(keys.event(run), "event", "watch"), Sub(keys.done(run), "done", "watch"),
+                Sub(keys.alive_prefix(run, "world", 0), "world", "tokens")]
+
+    def subscriptions(self) -> list[Sub]:
+        return self.inputs(self.run_id)
+
+    def handle(self, item: Item) -> None:
+        self.last_seen = self.now()
+        super().handle(item)
+
+    def keep(self, item: Item) -> None:
+        self.pending[item.tag] = item
+
+    def on_event(self, msg: wire.Event, item: Item) -> None:
+        self.viewer.event(msg)
+
+    def on_done(self, msg: wire.Done, item: Item) -> None:
+        if not self.viewer.stats.done:
+            self.draw()
+            self.viewer.done(msg)
+            self.finish(exits.OK)
+
+    def on_world(self, key: str, present: bool) -> None:
+        if not present and self.ending_at is None:
+            self.ending_at = self.now() + WORLD_LOST_GRACE_S
+
+    def flush(self) -> None:
+        if self.pending and self.now() >= self.next_frame:
+            self.draw()
+            self.next_frame = self.now() + self.period
+
+    def draw(self) -> None:
+        clock, applied = self.pending.pop("clock", None), self.pending.pop("applied", None)
+        if clock is not None and (c := _decode(clock, wire.Clock, self.ctx)) is not None:
+            self.viewer.clock(c)
+        if applied is not None and (a := _decode(applied, wire.Applied, self.ctx)) is not None:
+            self.viewer.applied(a)
+
+    def deadline(self) -> float | None:
+        due = min(self.last_seen + self.cfg.idle_timeout, self.next_frame if self.pending else math.inf)
+        return due if self.ending_at is None else min(due, self.ending_at)
+
+    def on_time(self) -> None:
+        now = self.now()
+        if self.ending_at is not None and now >= self.ending_at:
+            self.finish(exits.OK)
+        elif now >= self.last_seen + self.cfg.idle_timeout:
+            print(f"viewer: no message of run {self.run_id!r} for {self.cfg.idle_timeout:g} s; stopping", flush=True)
+            self.finish(exits.OK)
+
+
 def _decode(item: Item, cls: type[wire.M], ctx: wire.Ctx) -> wire.M | None:
     try:
         return wire.decode(item.payload, cls, ctx)
     except wire.WireError:
         return None
-
-
-def follow(link: Link, viewer: LiveViewer, cfg: LiveConfig, stop: Callable[[], bool]) -> None:
-    """Draw the run until its done (or the world's loss, an idle timeout, a signal); every wait has a deadline."""
-    ctx = viewer.ctx
-    period = 1.0 / cfg.max_fps if cfg.max_fps > 0 else 0.0
-    pending: dict[str, Item] = {}
-    next_frame = time.monotonic()
-    last_seen = time.monotonic()
-    ending_at: float | None = None
-    while not stop():
-        now = time.monotonic()
-        if ending_at is not None and now >= ending_at:
-            break
-        if now - last_seen > cfg.idle_timeout:
-            print(f"viewer: no message of run {link.run_id!r} for {cfg.idle_timeout:g} s; stopping", flush=True)
-            break
-        wait_until = min(now + 0.1, next_frame) if pending else now + 0.1
-        if ending_at is not None:
-            wait_until = min(wait_until, ending_at)
-        item = link.recv("clock", wait_until)
-        if item is not None:
-            last_seen = time.monotonic()
-            if item.tag in ("clock", "applied"):
-                queued = link.take_all(item.tag)  # the ticks in between are counted as dropped by their k
-                pending[item.tag] = queued[-1] if queued else item
-            elif item.tag == "event":
-                ev = _decode(item, wire.Event, ctx)
-                if ev is not None:
-                    viewer.event(ev)
-            elif item.tag == "done":
-                done = _decode(item, wire.Done, ctx)
-                if done is not None and not viewer.stats.done:
-                    _flush_pending(pending, viewer, ctx)
-                    viewer.done(done)
-                    ending_at = time.monotonic()
-            elif item.tag == "world" and item.payload == DELETE and ending_at is None:
-                ending_at = time.monotonic() + WORLD_LOST_GRACE_S
-        if pending and time.monotonic() >= next_frame:
-            _flush_pending(pending, viewer, ctx)
-            next_frame = time.monotonic() + period
-
-
-def _flush_pending(pending: dict[str, Item], viewer: LiveViewer, ctx: wire.Ctx) -> None:
-    clock = pending.pop("clock", None)
-    applied = pending.pop("applied", None)
-    if clock is not None:
-        msg = _decode(clock, wire.Clock, ctx)
-        if msg is not None:
-            viewer.clock(msg)
-    if applied is not None:
-        amsg = _decode(applied, wire.Applied, ctx)
-        if amsg is not None:
-            viewer.applied(amsg)
 
 
 def main(cfg: LiveConfig) -> int:
@@ -289,11 +318,7 @@ def main(cfg: LiveConfig) -> int:
     viewer: LiveViewer | None = None
     try:
         run = link.run_id
-        link.channel(keys.clock(run), "clock", capacity=8, ring=True)
-        link.channel(keys.applied(run), "applied", capacity=8, ring=True)
-        link.watch(keys.event(run), "event")
-        link.watch(keys.done(run), "done")
-        link.watch_liveliness(keys.alive_prefix(run, "world", 0), "world", history=False)
+        inputs = Inputs(link).declare(LiveFollow.inputs(run))
         setup = fetch_run(link, cfg.startup_timeout, stop=lambda: bool(stop))
         scene = None
         if cfg.rerun:
@@ -309,8 +334,7 @@ def main(cfg: LiveConfig) -> int:
                             send_blueprint=None if rec is None else lambda bp: rec.send_blueprint(bp, make_active=True, make_default=True))
         viewer.started(run)
         print(f"viewer: following run {run!r} ({setup.scenario.name}, {setup.scenario.n} robots)", flush=True)
-        follow(link, viewer, cfg, lambda: bool(stop))
-        return exits.INTERRUPTED if stop else exits.OK
+        return run_role(LiveFollow(viewer, cfg, run), inputs.recv, inputs.drain, link.take_all, lambda: bool(stop))
     except KeyboardInterrupt:
         return exits.INTERRUPTED
     finally:
