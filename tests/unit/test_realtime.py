@@ -106,7 +106,7 @@ def test_a_tick_with_every_control_in_still_closes_at_its_boundary():
         assert w.deadline() == pytest.approx(t0 + (k + 1) * sc.dt / 2.0)
         now.t = w.deadline()  # type: ignore[assignment]
         w.on_time()
-    assert [a.k for a in out.of(wire.Applied)] == [0, 1, 2] and w.barrier.overruns == 0
+    assert [a.k for a in out.of(wire.Applied)] == [0, 1, 2] and w.barrier.stats.overruns == 0
 
 
 def test_control_age_is_the_time_from_clock_to_arrival():

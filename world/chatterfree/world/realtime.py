@@ -52,7 +52,7 @@ from .lockstep import World, WorldConfig
 from .lockstep import build as build_world
 from .plant import Plant
 
-__all__ = ["RealtimeConfig", "RealtimeBarrier", "realtime_world", "distribution_ms", "main"]
+__all__ = ["RealtimeConfig", "RealtimeStats", "RealtimeBarrier", "realtime_world", "distribution_ms", "main"]
 
 PUBLISHED_KEPT = 4096  # ticks whose clock publication time is kept for measuring ages
 
@@ -73,6 +73,31 @@ def distribution_ms(samples_s: array | list[float]) -> dict[str, float | int | N
             "max_ms": float(ms.max()), "mean_ms": float(ms.mean())}
 
 
+class RealtimeStats:
+    """What the real-time world measures (``realtime`` in its report): each robot's control
+    ages and arrivals, which control each tick applied, the world's own lateness and overruns,
+    the leader's references held and late."""
+
+    def __init__(self, n: int) -> None:
+        self.ages = [array("d") for _ in range(n)]
+        self.late_arrivals = np.zeros(n, dtype=np.int64)
+        self.counts = {what: np.zeros(n, dtype=np.int64) for what in sorted(wire.SOURCES)}
+        self.lateness = array("d")
+        self.overruns = 0
+        self.leader_held = 0
+        self.leader_late = 0
+
+    def report(self, speed: float, period: float, max_missed: int) -> dict[str, object]:
+        per_robot = []
+        for idx in range(len(self.ages)):
+            per_robot.append({"robot": idx + 1, "control_age": distribution_ms(self.ages[idx]),
+                              "late_arrivals": int(self.late_arrivals[idx]),
+                              "applied": {what: int(c[idx]) for what, c in self.counts.items()}})
+        return {"speed": speed, "period_ms": period * 1e3, "max_missed": max_missed, "per_robot": per_robot,
+                "world": {"overruns": self.overruns, "lateness": distribution_ms(self.lateness)},
+                "leader": {"held": self.leader_held, "late": self.leader_late}}
+
+
 class RealtimeBarrier(TickBarrier):
     """Tick k closes at its wall-clock boundary with whatever has arrived."""
 
@@ -89,9 +114,7 @@ class RealtimeBarrier(TickBarrier):
         self.max_missed = realtime.max_missed or max(1, math.ceil(deadline / self.period))
         self.t0 = 0.0  # the boundary of tick 0 (moved forward after an overrun)
         self.published: dict[int, float] = {}
-        self.ages = [array("d") for _ in range(n)]
-        self.lateness = array("d")
-        self.overruns = 0
+        self.stats = RealtimeStats(n)
         self.newest: list[tuple[int, tuple[float, float], tuple[float, float] | None] | None] = [None] * n  # late, not applied
         self.applied_tick: list[int | None] = [None] * n  # the tick of the control last applied
         self.arrived = np.zeros(n, dtype=bool)  # some control of robot i arrived during this tick
@@ -99,10 +122,6 @@ class RealtimeBarrier(TickBarrier):
         self.on_time_cmd: list[tuple[float, float] | None] = [None] * n
         self.sources: tuple[str, ...] = ()
         self.control_ticks: tuple[int | None, ...] = ()
-        self.counts = {what: np.zeros(n, dtype=np.int64) for what in sorted(wire.SOURCES)}
-        self.late_arrivals = np.zeros(n, dtype=np.int64)
-        self.leader_held = 0
-        self.leader_late = 0
         self.ref_now: wire.LeaderRef | None = None
 
     # ------------------------------------------------------------------ the schedule
@@ -114,9 +133,9 @@ class RealtimeBarrier(TickBarrier):
         if k == 0:
             self.t0 = now
         late = now - self.boundary(k)
-        self.lateness.append(max(late, 0.0))
+        self.stats.lateness.append(max(late, 0.0))
         if late > self.period:
-            self.overruns += 1
+            self.stats.overruns += 1
             self.t0 += late  # start again from now, a full period for this tick
         self.ref_now = self.refs.get(k)
         self.arrived[:] = False
@@ -146,9 +165,9 @@ class RealtimeBarrier(TickBarrier):
         if mine and self.k >= 0:
             sent = self.published.get(msg.k)
             if sent is not None:
-                self.ages[i - 1].append(self.now() - sent)
+                self.stats.ages[i - 1].append(self.now() - sent)
             if msg.k < self.k:
-                self.late_arrivals[i - 1] += 1
+                self.stats.late_arrivals[i - 1] += 1
                 self.arrived[i - 1] = True
                 if not alive:
                     return Verdict(rejoin=True)  # fell far behind, or stopped and continued: readmitted at the next tick
@@ -166,7 +185,7 @@ class RealtimeBarrier(TickBarrier):
 
     def stale_reference(self, msg: wire.LeaderRef) -> bool:
         if self.k >= 0 and msg.k <= self.k:
-            self.leader_late += 1  # its tick already began with the reference held
+            self.stats.leader_late += 1  # its tick already began with the reference held
             return True
         return False
 
@@ -203,29 +222,20 @@ class RealtimeBarrier(TickBarrier):
                 self.applied_tick[idx] = tick
             sources.append(what)
             ticks.append(tick)
-            self.counts[what][idx] += 1
+            self.stats.counts[what][idx] += 1
         self.sources, self.control_ticks = tuple(sources), tuple(ticks)
         self.waiting.clear()
         if k + 1 not in self.refs and self.ref_now is not None:
             self.refs[k + 1] = dataclasses.replace(self.ref_now, k=k + 1)  # the leader's reference held
-            self.leader_held += 1
+            self.stats.leader_held += 1
 
     def applied(self, k: int, applied: np.ndarray) -> wire.Applied:
         cmd = tuple(self.on_time_cmd)
         u: tuple[tuple[float, float], ...] = tuple((float(v), float(w)) for v, w in applied.tolist())
         return wire.Applied(k=k, u=u, cmd=cmd, source=self.sources, control_tick=self.control_ticks)
 
-    # ------------------------------------------------------------------ the report
     def report(self) -> dict[str, object]:
-        per_robot = []
-        for idx in range(self.sc.n):
-            per_robot.append({"robot": idx + 1, "control_age": distribution_ms(self.ages[idx]),
-                              "late_arrivals": int(self.late_arrivals[idx]),
-                              "applied": {what: int(c[idx]) for what, c in self.counts.items()}})
-        stats = {"speed": self.speed, "period_ms": self.period * 1e3, "max_missed": self.max_missed, "per_robot": per_robot,
-                 "world": {"overruns": self.overruns, "lateness": distribution_ms(self.lateness)},
-                 "leader": {"held": self.leader_held, "late": self.leader_late}}
-        return {"realtime": stats}
+        return {"realtime": self.stats.report(self.speed, self.period, self.max_missed)}
 
 
 def realtime_world(cfg: WorldConfig, sc: Scenario, out: Outbox, *, realtime: RealtimeConfig, now: Callable[[], float],
