@@ -168,8 +168,10 @@ def test_a_world_that_was_itself_away_does_not_charge_the_robots(late, dead):
     assert out.of(wire.Applied)[0].cmd[2] == (None if dead else (0.1, 0.2))
 
 
-def test_an_absent_world_restarts_a_deadline_once_per_tick():
-    """Bounded: a world that finds itself late again in the same tick judges."""
+@pytest.mark.parametrize("late, graces", [(0.2, [0.5, 0.5, 0.5, 0.5]), (1.0, [1.0, 1.0]), (5.0, [2.0])])
+def test_an_absent_world_gives_back_what_it_was_away_at_most_one_deadline_per_tick(late, graces):
+    """As long again as the world was found away, at least 0.5 s; in all at most one more
+    deadline (2 s) per tick, then it judges."""
     sc = short()
     w, out, now = started_world(sc)
     first = w.deadline()
@@ -177,12 +179,17 @@ def test_an_absent_world_restarts_a_deadline_once_per_tick():
 
     def wake(deadline):
         seen.append((deadline, len(out.events("fault"))))
-        now.t = deadline + 1.0
+        now.t = deadline + late
         return None
 
-    drive_loop(w, now, [wake, wake])
-    assert seen == [(first, 0), (first + 1.0 + 2.0, 0)]  # a whole deadline from the return, then judged
-    assert [e.detail["robot"] for e in out.events("fault")] == [1, 2, 3, 4]
+    drive_loop(w, now, [wake] * 10)
+    expected, t = [(first, 0)], first
+    for g in graces:
+        t += late + g
+        expected.append((t, 0))
+    assert seen[:len(expected)] == [(pytest.approx(d), n) for d, n in expected]
+    assert seen[len(expected)][1] == 4, "judged at the wake after the credit ran out"
+    assert [e.detail["robot"] for e in out.events("fault")][:4] == [1, 2, 3, 4]
 
 
 def test_world_process_exit_then_rejoin_at_the_next_tick():

@@ -22,9 +22,10 @@ from chatterfree.consensus.scenario import Scenario
 from chatterfree.runtime import ticks
 from chatterfree.transport import wire
 
-__all__ = ["Verdict", "Judgement", "TickBarrier", "LockstepBarrier", "LEADER_GRACE_S"]
+__all__ = ["Verdict", "Judgement", "TickBarrier", "LockstepBarrier", "LEADER_GRACE_S", "ABSENT_GRACE_S"]
 
 LEADER_GRACE_S = 10.0  # a live leader that is late (a loaded machine) gets this much longer than a follower
+ABSENT_GRACE_S = 0.5  # after the world's own absence, the transport gets at least this long to deliver what is in flight
 
 
 class Verdict(NamedTuple):
@@ -146,8 +147,8 @@ class TickBarrier:
     def close(self, alive: np.ndarray, previous: np.ndarray) -> None:
         """The tick ends with what is there (after a ``close`` judgement)."""
 
-    def absent(self) -> None:
-        """The world itself was not running for a while (stopped, paused, starved)."""
+    def absent(self, late: float) -> None:
+        """The world itself was not running for at least ``late`` s (stopped, paused, starved)."""
 
     def applied(self, k: int, applied: np.ndarray) -> wire.Applied:
         """``applied`` k: what was integrated, and what each follower commanded for tick k."""
@@ -164,16 +165,22 @@ class LockstepBarrier(TickBarrier):
     tick k+1 are in. At ``--deadline`` the robots still missing are out; with every control in,
     a missing reference gets LEADER_GRACE_S more, then the run ends (``leader_lost``).
 
-    The deadline counts time the world was there to receive. A world that finds it was absent
-    (its loop noticed the deadline late) cannot tell when its absence began, nor what is still
-    on its way to it through the transport: the robots get a whole deadline again from its
-    return, once per tick (a world starved every time it looks still judges at the second).
+    The deadline counts time the world was there to receive. A world that finds it was away
+    (its loop noticed the deadline ``late`` s after it fell) cannot tell when its absence
+    began, and the controls sent meanwhile may still be in the transport, whose threads were
+    away with it: the robots get as long again as the world was found away, at least
+    ABSENT_GRACE_S, from its return; in all at most one more deadline per tick, so that a world
+    starved every time it looks still judges.
     """
 
     def __init__(self, sc: Scenario, deadline: float, now: Callable[[], float], *, first_tick: int = 0,
                  hats: list[tuple[float, float]] | None = None) -> None:
         super().__init__(sc, deadline, now, first_tick=first_tick, hats=hats)
-        self.restarted = -1  # the tick whose deadline was restarted after an absence
+        self.credit = deadline  # what the tick in progress may still give back for absences
+
+    def open(self, k: int, alive: np.ndarray) -> None:
+        super().open(k, alive)
+        self.credit = self.deadline_s
 
     def ready(self) -> bool:
         return not self.waiting and self.k + 1 in self.refs
@@ -190,7 +197,8 @@ class LockstepBarrier(TickBarrier):
             return Judgement(sorted(self.waiting), "deadline")
         return Judgement([], then=None if self.k + 1 in self.refs else "leader_lost")
 
-    def absent(self) -> None:
-        if self.restarted != self.k:
-            self.restarted = self.k
-            self.tick_deadline = self.now() + self.deadline_s
+    def absent(self, late: float) -> None:
+        grace = min(self.credit, max(late, ABSENT_GRACE_S))
+        if grace > 0:
+            self.credit -= grace
+            self.tick_deadline = self.now() + grace

@@ -225,7 +225,7 @@ class World(Role):
 
     def absent(self, late_s: float) -> None:
         if self.k >= 0 and not self.reason:
-            self.barrier.absent()
+            self.barrier.absent(late_s)
 
     def stop(self) -> None:
         if self.reason:  # already over: leave now
