@@ -281,6 +281,8 @@ def cache_samples(sc: Scenario, per_robot_bytes: int) -> int:
 
 def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link, *, barrier: BarrierFactory = LockstepBarrier,
           plant: Plant | None = None) -> World:
+    """The world of a role process: its settings from the run config, its per-tick publishers,
+    the tick ``barrier`` and the ``plant`` (the built-in integrator when None)."""
     sc = setup.scenario
     resume = setup.setting("resume", None)
     try:

@@ -244,11 +244,12 @@ def realtime_world(cfg: WorldConfig, sc: Scenario, out: Outbox, *, realtime: Rea
     return World(cfg, sc, out, now=now, barrier=partial(RealtimeBarrier, realtime=realtime), plant=plant)
 
 
-def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link) -> World:
-    """The world process of ``chatterfree world --realtime``: the lockstep world's settings, on the wall clock."""
+def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link, plant: Plant | None = None) -> World:
+    """The world process of ``chatterfree world --realtime``: the lockstep world's settings, on
+    the wall clock, driving ``plant`` (the built-in integrator when None)."""
     missed = cfg.extra.get("max_missed")
     rt = RealtimeConfig(speed=float(str(cfg.extra.get("speed", 1.0))), max_missed=None if missed is None else int(str(missed)))
-    return build_world(cfg, setup, out, link, barrier=partial(RealtimeBarrier, realtime=rt))
+    return build_world(cfg, setup, out, link, barrier=partial(RealtimeBarrier, realtime=rt), plant=plant)
 
 
 def main(cfg: RoleConfig) -> int:
