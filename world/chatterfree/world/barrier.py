@@ -147,8 +147,10 @@ class TickBarrier:
     def close(self, alive: np.ndarray, previous: np.ndarray) -> None:
         """The tick ends with what is there (after a ``close`` judgement)."""
 
-    def absent(self, late: float) -> None:
-        """The world itself was not running for at least ``late`` s (stopped, paused, starved)."""
+    def absent(self, late: float) -> float:
+        """The world itself was not running for at least ``late`` s (stopped, paused, starved);
+        returns how much longer the tick waits for it."""
+        return 0.0
 
     def applied(self, k: int, applied: np.ndarray) -> wire.Applied:
         """``applied`` k: what was integrated, and what each follower commanded for tick k."""
@@ -197,8 +199,9 @@ class LockstepBarrier(TickBarrier):
             return Judgement(sorted(self.waiting), "deadline")
         return Judgement([], then=None if self.k + 1 in self.refs else "leader_lost")
 
-    def absent(self, late: float) -> None:
+    def absent(self, late: float) -> float:
         grace = min(self.credit, max(late, ABSENT_GRACE_S))
         if grace > 0:
             self.credit -= grace
             self.tick_deadline = self.now() + grace
+        return grace

@@ -37,6 +37,7 @@ from chatterfree.runtime import exits
 from chatterfree.runtime.intrusions import Intrusions
 from chatterfree.runtime.process import RoleConfig, RunSetup, run_process
 from chatterfree.runtime.role import Outbox, Role, Sub
+from chatterfree.runtime.say import say
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import Item, Link
 
@@ -224,8 +225,8 @@ class World(Role):
             self.judge()
 
     def absent(self, late_s: float) -> None:
-        if self.k >= 0 and not self.reason:
-            self.barrier.absent(late_s)
+        if self.k >= 0 and not self.reason and (grace := self.barrier.absent(late_s)) > 0:
+            say(f"world: away {late_s:.2f} s past the deadline of tick {self.k} (stopped, paused or starved): {grace:.2f} s more")
 
     def stop(self) -> None:
         if self.reason:  # already over: leave now
