@@ -9,6 +9,7 @@ from a :class:`~chatterfree.transport.link.Link` in a process.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,11 +19,15 @@ from chatterfree.transport import wire
 from chatterfree.transport.link import DELETE, PUT, Item
 
 from . import exits
+from .held import Held
 from .rejections import Rejections
 
-__all__ = ["Sub", "Outbox", "Role", "run", "PUT", "DELETE", "DEFER"]
+__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "PUT", "DELETE", "DEFER", "ABSENT_AFTER_S"]
 
 DEFER = "defer"  # Role.screen: not yet known whether to take it (kept until redo_deferred)
+#: a deadline the loop notices this long after it fell: the process was not running meanwhile
+#: (SIGSTOP, a paused VM, a scheduling stall), it was not merely waiting
+ABSENT_AFTER_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -31,7 +36,8 @@ class Sub:
     samples only), ``recover`` (every sample, missed ones fetched again from the publisher's
     cache, possibly out of order), ``watch`` (rare, other sessions only) or ``tokens``
     (liveliness changes). ``history``: a channel that joins late gets the publisher's last
-    samples first."""
+    samples first. A key outside the run's (another system's topic) takes samples only
+    (``channel``, ``ring``, ``watch``; see :mod:`.inputs`)."""
 
     key_expr: str
     tag: str
@@ -45,6 +51,13 @@ class Outbox(Protocol):
 
     def send(self, key: str, msg: wire.Message) -> None: ...
 
+
+class _Nowhere:
+    def send(self, key: str, msg: wire.Message) -> None:
+        raise RuntimeError(f"this role publishes nothing, yet sent a {msg.KIND} on {key}")
+
+
+NOWHERE: Outbox = _Nowhere()  # the outbox of a role that only watches
 
 Handler = Callable[[Any, Item], None]
 
@@ -63,6 +76,9 @@ class Role:
     #: to it. Every queued sample is decoded and screened (:meth:`screen`); the last one that
     #: passes reaches the handler at :meth:`flush`, the others are counted in ``skipped``.
     LATEST_ONLY: ClassVar[frozenset[str]] = frozenset()
+    #: a role without a watchdog behind its stop (a tool's watch) looks at the stop flag at least
+    #: this often: a wait on the Link returns only with an item or at its deadline
+    LOOK_S: ClassVar[float | None] = None
 
     def __init__(self, out: Outbox, ctx: wire.Ctx, now: Callable[[], float] = time.monotonic) -> None:
         self.out = out
@@ -78,21 +94,28 @@ class Role:
         self._token_tags: dict[str, Callable[[str, bool], None]] = {}
         self._raw_tags: dict[str, Callable[[Item], None]] = {}
         self._pending: dict[str, tuple[Any, Item]] = {}
-        self._deferred: dict[str, Item] = {}
+        self._deferred: Held[Item] = Held(max(1, len(self.LATEST_ONLY)))  # the newest of each channel
 
     # ------------------------------------------------------------------ wiring
     def subscriptions(self) -> list[Sub]:
         raise NotImplementedError
 
     def on(self, tag: str, cls: type[wire.Message], handler: Handler) -> None:
+        self._claim(tag)
         self._handlers[tag] = (cls, handler)
 
     def on_tokens(self, tag: str, handler: Callable[[str, bool], None]) -> None:
+        self._claim(tag)
         self._token_tags[tag] = handler
 
     def on_raw(self, tag: str, handler: Callable[[Item], None]) -> None:
-        """Items of ``tag`` undecoded (intrusion watches look at any payload)."""
+        """Items of ``tag`` undecoded (intrusion watches look at any payload, a plant its own format)."""
+        self._claim(tag)
         self._raw_tags[tag] = handler
+
+    def _claim(self, tag: str) -> None:
+        if tag in self._handlers or tag in self._token_tags or tag in self._raw_tags:
+            raise ValueError(f"{type(self).__name__}: input tag {tag!r} has a handler already")
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, item: Item) -> None:
@@ -114,7 +137,7 @@ class Role:
         if item.tag in self.LATEST_ONLY:
             why = self.screen(item.tag, msg, item)
             if why == DEFER:
-                self._deferred[item.tag] = item  # the newest is what matters
+                self._deferred.hold(item, slot=item.tag)  # the newest is what matters
                 return
             if why is not None:
                 self.rejected.count(why)
@@ -131,8 +154,7 @@ class Role:
 
     def redo_deferred(self) -> None:
         """Screen again what was deferred (the role learnt what it needed to judge it)."""
-        items, self._deferred = list(self._deferred.values()), {}
-        for it in items:
+        for it in self._deferred.release():
             self.handle(it)
 
     def flush(self) -> None:
@@ -152,6 +174,12 @@ class Role:
     def on_time(self) -> None:
         """The deadline passed; everything that had arrived was handled first."""
 
+    def absent(self, late_s: float) -> None:
+        """The loop noticed the deadline ``late_s`` after it fell: this process was not running
+        for at least that long, so what others sent meanwhile may still be on its way through
+        the transport. Called before :meth:`on_time`; a role whose deadline judges others
+        moves it."""
+
     def stop(self) -> None:
         """SIGINT or SIGTERM: end as soon as the role can, with the interrupted exit code."""
         self.finish(exits.INTERRUPTED)
@@ -164,11 +192,15 @@ class Role:
         """This process's end-of-run report, or None for none."""
         return None
 
+    def close(self) -> None:
+        """The process is leaving (after the loop, or on an error in it), its session still open."""
+
 
 def run(role: Role, recv: Callable[[str | None, float | None], Item | None], drain: Callable[[], list[Item]],
         take_all: Callable[[str], list[Item]], stop: Callable[[], bool]) -> int:
     """The loop every role process runs: take the next item and hand it to the role; at the
-    role's deadline, first hand it everything that has arrived, then let it judge."""
+    role's deadline, first hand it everything that has arrived, then let it judge. A deadline
+    noticed more than ABSENT_AFTER_S late tells the role it was absent (:meth:`Role.absent`)."""
     stopping = False
     while not role.finished:
         if stop() and not stopping:
@@ -176,8 +208,13 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
             role.stop()
             if role.finished:
                 break
-        item = recv(role.waiting_on, role.deadline())
+        due = role.deadline()
+        look = due if role.LOOK_S is None else min(math.inf if due is None else due, role.now() + role.LOOK_S)
+        item = recv(role.waiting_on, look)
         if item is None:
+            late = 0.0 if due is None else role.now() - due
+            if late > ABSENT_AFTER_S:
+                role.absent(late)
             for queued in drain():
                 role.handle(queued)
             role.flush()
