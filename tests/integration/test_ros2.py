@@ -262,7 +262,8 @@ def test_a_secure_run_lets_the_bridge_publish_ros2_keys_and_nothing_of_the_run(t
     from chatterfree.orchestrator.launch.plan import plan
     from chatterfree.transport import keys
     from chatterfree.transport.session import SecureIdentity
-    from support.secure import Swarm, client, credentials, tls_endpoint
+    from chatterfree.orchestrator.launch.swarm import Swarm
+    from support.secure import client, credentials, tls_endpoint
 
     scenario = write_short_scenario(tmp_path / "paper.toml", duration=2.0)
     run, ep = "sec-ros2", tls_endpoint()
@@ -273,7 +274,7 @@ def test_a_secure_run_lets_the_bridge_publish_ros2_keys_and_nothing_of_the_run(t
     links = []
     ros = None
     try:
-        swarm.start(services[0])  # serve: the router
+        swarm.start(services[:1])  # serve: the router
         watcher = client(ep, run, creds / "viewer", open_timeout=60)
         links.append(watcher)
         seen: list[bytes] = []
@@ -286,8 +287,7 @@ def test_a_secure_run_lets_the_bridge_publish_ros2_keys_and_nothing_of_the_run(t
         marker = b"forged-by-ros2"
         for topic in ("clock", "applied", "done", "control/1", "inject", "report/ros2/0"):
             forger.put(f"{keys.prefix(run)}/{topic}", marker)
-        for svc in services[1:]:
-            swarm.start(svc)
+        swarm.start(services[1:])
         codes = swarm.wait(300)
         time.sleep(0.5)
         for topic in ("clock", "inject"):

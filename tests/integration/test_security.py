@@ -259,7 +259,7 @@ def test_credentials_files_are_private(tmp_path):
     write_credentials(root, run="perm-1", n=3, scenario="test")
     dirs = [root, *[p for p in root.rglob("*") if p.is_dir()]]
     files = [p for p in root.rglob("*") if p.is_file()]
-    assert len(dirs) == 1 + 3 + 6 and len(files) >= 2 + 9 * 5
+    assert len(dirs) == 1 + 3 + 7 and len(files) >= 2 + 10 * 5  # root, 3 followers, 7 other identities
     assert all(stat.S_IMODE(os.stat(d).st_mode) == 0o700 for d in dirs)
     assert all(stat.S_IMODE(os.stat(f).st_mode) == 0o600 for f in files)
     res = run_cli(["certs", "paper", "--out", str(root)], timeout=60)  # never over an existing set
