@@ -261,6 +261,33 @@ def test_world_start_up_timeout_names_who_never_came():
     assert w.finished and w.exit_code == exits.ABORTED
 
 
+def test_world_awaits_the_observers_started_with_the_run_before_tick_0_and_never_after():
+    """``world --await viewer``: tick 0 waits for the viewer's token (a short run would otherwise end
+    before a slow viewer joins); its leaving later ends nothing."""
+    sc = short()
+    w, out, _ = started_world(sc, awaited=("viewer",))
+    assert not out.of(wire.Clock) and w.members.missing() == ["viewer/0"]
+    w.handle(token("viewer", 0, "e0"))
+    (c0,) = out.of(wire.Clock)
+    w.handle(token("viewer", 0, "e0", present=False))
+    for i in (1, 2, 3, 4):
+        w.handle(control(i, 0))
+    w.handle(item("leader", keys.leader(RUN), leader_ref(sc, 1), "b0"))
+    assert [c.k for c in out.of(wire.Clock)] == [0, 1] and not out.events("fault") and not out.of(wire.Done)
+
+
+def test_the_plan_makes_the_world_await_the_viewer_and_the_bridge_it_starts():
+    from chatterfree.orchestrator.launch.plan import plan
+
+    def world_argv(**kw) -> tuple[str, ...]:
+        (world,) = [s for s in plan("paper", 2, run="p", connect="tcp/127.0.0.1:7447", out="/tmp/o", **kw) if s.role == "world"]
+        return world.argv
+
+    assert "--await" not in world_argv()
+    argv = world_argv(viewer=("--save", "x.rrd"), ros2=())
+    assert [argv[i + 1] for i, a in enumerate(argv) if a == "--await"] == ["viewer", "ros2"]
+
+
 def test_world_leader_loss_ends_the_run_after_a_moment():
     sc = short()
     w, out, now = started_world(sc)

@@ -62,12 +62,14 @@ def test_world_leader_operator_orchestrator_write_sets():
         "orchestrator"]
 
 
-def test_viewer_reads_everything_and_writes_nothing():
+def test_viewer_reads_everything_and_writes_only_its_token():
+    """The viewer's token tells a world started with it (``--await viewer``) that it is ready."""
     v = Identity("viewer", 0)
     assert _allowed(v, "ingress", "declare_subscriber") == {P + "**"}
     assert _allowed(v, "egress", "put") == {P + "**"}
-    for msg in ("put", "delete", "declare_queryable", "reply", "liveliness_token"):
+    for msg in ("put", "delete", "declare_queryable", "reply"):
         assert _allowed(v, "ingress", msg) == set(), msg
+    assert _allowed(v, "ingress", "liveliness_token") == {P + "alive/viewer/0/*"}
 
 
 def test_every_key_of_the_table_has_its_publisher_and_readers_in_the_rules():

@@ -183,6 +183,8 @@ def _add_role_parsers(sub: Any, only: str | None) -> None:
         _add_transport(p)
         p.add_argument("--deadline", type=positive_float("--deadline"), default=2.0, help="seconds a tick waits for a control")
         _add_realtime(p)
+        p.add_argument("--await", dest="awaited", action="append", choices=("viewer", "ros2"), default=[],
+                       help="an observer started with the run whose token tick 0 waits for (repeatable)")
     if only in (None, "leader"):
         p = sub.add_parser("leader", help="run the leader process of a co-simulation")
         _add_transport(p)
@@ -335,6 +337,7 @@ def role_config(args: argparse.Namespace) -> Any:
     extra: dict[str, object] = {}
     if args.command == "world":
         extra["deadline"] = args.deadline
+        extra["awaited"] = tuple(args.awaited)
         extra.update(realtime_settings(args) or {})
     if args.command == "record":
         extra.update(out=args.out, figures=not args.no_figures, mcap=not args.no_mcap)

@@ -32,8 +32,9 @@ ROLES = ("world", "leader", "follower", "record", "orchestrator", "operator", "v
 PROCESS_ROLES = ("world", "leader", "follower", "record")
 
 #: Roles that declare their own liveliness token and publish nothing else of the run: the ROS 2
-#: bridge (a world that is the router stays until it has left, the lockstep never waits for it).
-TOKEN_ROLES = ("ros2",)
+#: bridge and the live viewer. A world started with them (``world --await``) waits for their token
+#: before tick 0; a world that is the router stays until they have left; no tick waits for them.
+TOKEN_ROLES = ("ros2", "viewer")
 
 #: How a key is used: ``sample`` (put and subscribe), ``queryable`` (the publisher serves a
 #: queryable, the readers query it) or ``token`` (liveliness: the publisher declares a token,

@@ -59,6 +59,7 @@ class WorldConfig:
     deadline: float = 2.0
     startup_timeout: float = 30.0
     record: bool = True  # a recorder takes part: wait for it before tick 0
+    awaited: tuple[str, ...] = ()  # observers of the run (viewer, ros2) whose token tick 0 waits for
     resume: ResumePoint | None = None  # go on from there instead of tick 0
 
 
@@ -74,7 +75,7 @@ class World(Role):
         self.barrier = barrier(sc, cfg.deadline, now, first_tick=start.k, hats=start.hats)
         self.links = Links(sc, self.event, cfg.resume)
         self.members = Membership(cfg.run, sc.n, record=cfg.record, alive=start.alive, event=self.event, now=now,
-                                  startup_timeout=cfg.startup_timeout)
+                                  startup_timeout=cfg.startup_timeout, awaited=cfg.awaited)
         self.alive = self.members.alive
         self.drive = Drive(sc, cfg.run, out, start, plant, observed=observed, event=self.event)
         self.plant = self.drive.plant
@@ -280,6 +281,10 @@ def cache_samples(sc: Scenario, per_robot_bytes: int) -> int:
     return max(1000, min(sc.ticks + 1, CACHE_BYTES // (256 + per_robot_bytes * sc.n)))
 
 
+def _roles(value: object) -> tuple[str, ...]:
+    return tuple(str(r) for r in value) if isinstance(value, (tuple, list)) else ()
+
+
 def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link, *, barrier: BarrierFactory = LockstepBarrier,
           plant: Plant | None = None) -> World:
     """The world of a role process: its settings from the run config, its per-tick publishers,
@@ -293,7 +298,8 @@ def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link, *, barrier:
     except ResumeRefused as exc:
         raise exits.RunAborted(str(exc)) from None
     wcfg = WorldConfig(run=cfg.connection.run, deadline=cfg.number("deadline", 2.0),
-                       startup_timeout=cfg.startup_timeout, record=setup.config.record, resume=point)
+                       startup_timeout=cfg.startup_timeout, record=setup.config.record, resume=point,
+                       awaited=_roles(cfg.extra.get("awaited", ())))
     run = wcfg.run
     # The world never waits for a slow reader of its per-tick keys (a stopped follower or
     # recorder, a viewer on a slow link): their samples are dropped and kept in a cache from

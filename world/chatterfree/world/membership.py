@@ -4,7 +4,9 @@ The sessions behind every role's liveliness tokens, the one session that control
 robot, which robots are alive, since when a dead one is out, and which ones rejoin at the
 next tick. A robot is out when its controller's token goes, when it misses a deadline, or
 when the plant cannot drive it; a controller that announces itself (or sends a control) for
-a dead robot is readmitted at the next tick. The loss of the leader or the recorder ends the
+a dead robot is readmitted at the next tick. Observers started with the run (a viewer, the
+ROS 2 bridge) are awaited before tick 0, so that they see the whole run; their leaving later
+changes nothing. The loss of the leader or the recorder ends the
 run, believed a moment after its token goes (a signal to the whole run reaches every process
 at once, and a peer that exits first must not pass for a lost process).
 """
@@ -40,9 +42,10 @@ class Change(NamedTuple):
 
 class Membership:
     def __init__(self, run: str, n: int, *, record: bool, alive: np.ndarray, event: EventSink,
-                 now: Callable[[], float], startup_timeout: float = 30.0) -> None:
+                 now: Callable[[], float], startup_timeout: float = 30.0, awaited: tuple[str, ...] = ()) -> None:
         self.run, self.n, self.event, self.now = run, n, event, now
         self.expected: set[Who] = {("leader", 0)} | {("follower", i) for i in range(1, n + 1)} | ({("record", 0)} if record else set())
+        self.expected |= {(role, 0) for role in awaited}  # observers started with the run: they see it from tick 0
         self.startup_deadline = now() + startup_timeout  # every expected process is there by then
         self.own_control = {keys.control(run, i): i for i in range(1, n + 1)}  # robot i's control key -> i
         self.present: dict[Who, set[str]] = {}  # the live sessions of each role instance

@@ -105,6 +105,7 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
                  *timing)
     else:
         world = ("world", *common, *timing)
+    world += tuple(arg for role, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None for arg in ("--await", role))
     services.append(Service("world", "world", 0, world))
     services.append(Service("leader", "leader", 0, ("leader", *common)))
     services += [Service(f"follower-{i}", "follower", i, ("follower", *common, "--id", str(i))) for i in range(1, n + 1)]

@@ -334,6 +334,7 @@ def main(cfg: LiveConfig) -> int:
                             send_blueprint=None if rec is None else lambda bp: rec.send_blueprint(bp, make_active=True, make_default=True))
         viewer.started(run)
         print(f"viewer: following run {run!r} ({setup.scenario.name}, {setup.scenario.n} robots)", flush=True)
+        link.declare_token(keys.alive(run, "viewer", 0, link.zid))  # ready to draw: a world that awaits it starts
         return run_role(LiveFollow(viewer, cfg, run), inputs.recv, inputs.drain, link.take_all, lambda: bool(stop))
     except KeyboardInterrupt:
         return exits.INTERRUPTED
