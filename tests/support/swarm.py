@@ -106,7 +106,8 @@ class CosimRun(CosimProcess):
                  run_id: str | None = None, command: list[str] | None = None, console: Path | None = None) -> None:
         """``command`` replaces ``run SCENARIO --out OUT`` (``resume RUN_DIR``, say); ``console``
         is where its stdout/stderr go (default: beside ``out``)."""
-        flags = [*([] if command is not None else ["--quiet"]), "--no-figures", "--startup-timeout", "20",
+        # no --startup-timeout: the run's default scales with the robots, the cores and the load
+        flags = [*([] if command is not None else ["--quiet"]), "--no-figures",
                  *(["--deadline", repr(deadline)] if deadline is not None else []), *extra]
         super().__init__(scenario, out, *flags, run_id=run_id or new_run_id(), listen=free_tcp_endpoint(), command=command,
                          console=console, new_session=True)

@@ -422,7 +422,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .progress import TickProgress
 
     show = not args.quiet and sys.stdout.isatty()
-    startup = args.startup_timeout if args.startup_timeout is not None else startup_timeout_for(sc.n)
+    observers = tuple(o for o, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None)
+    startup = args.startup_timeout if args.startup_timeout is not None else startup_timeout_for(sc.n, observers=observers)
     with TickProgress(sc.ticks, enabled=show) as bar:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,

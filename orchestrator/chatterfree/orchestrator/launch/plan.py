@@ -31,12 +31,18 @@ DEFAULT_STARTUP_TIMEOUT = 30.0
 #: ``chatterfree bench`` measures it in its role rows; the start-up of a run is CPU-bound on them
 PROCESS_START_CPU_S = 0.35
 STARTUP_SAFETY = 3.0
+#: What an observer started with the run costs to start, in role processes: the live viewer imports
+#: rerun-sdk and pyarrow (2.4 CPU s against a follower's 0.8 s, ``/usr/bin/time python -c 'import
+#: chatterfree.drawing.rerun'``), the ROS 2 bridge rosbags' type store (about one follower)
+OBSERVER_START_COST = {"viewer": 3, "ros2": 1}
 
 
-def startup_timeout_for(robots: int, *, cpus: int | None = None, load: float | None = None) -> float:
+def startup_timeout_for(robots: int, *, cpus: int | None = None, load: float | None = None,
+                        observers: tuple[str, ...] = ()) -> float:
     """The default start-up timeout: 30 s, or ``STARTUP_SAFETY`` times what starting the N + 3
-    processes of a run costs on this machine's ``cpus`` when they share them with ``load``
-    other runnable processes (the 1-minute load average, counted up to 4 per core)."""
+    processes of a run and its ``observers`` (see OBSERVER_START_COST) costs on this machine's
+    ``cpus`` when they share them with ``load`` other runnable processes (the 1-minute load
+    average, counted up to 4 per core)."""
     cpus = cpus or os.cpu_count() or 1
     if load is None:
         try:
@@ -44,7 +50,8 @@ def startup_timeout_for(robots: int, *, cpus: int | None = None, load: float | N
         except OSError:
             load = 0.0
     sharing = 1.0 + min(max(load, 0.0), 4.0 * cpus) / cpus
-    return max(DEFAULT_STARTUP_TIMEOUT, 10.0 + STARTUP_SAFETY * PROCESS_START_CPU_S * (robots + 3) / cpus * sharing)
+    processes = robots + 3 + sum(OBSERVER_START_COST.get(o, 1) for o in observers)
+    return max(DEFAULT_STARTUP_TIMEOUT, 10.0 + STARTUP_SAFETY * PROCESS_START_CPU_S * processes / cpus * sharing)
 
 
 @dataclass(frozen=True)

@@ -320,6 +320,9 @@ def main(cfg: LiveConfig) -> int:
         run = link.run_id
         inputs = Inputs(link).declare(LiveFollow.inputs(run))
         setup = fetch_run(link, cfg.startup_timeout, stop=lambda: bool(stop))
+        # subscribed: from here on it sees the newest tick and the run's done, so a world that awaits
+        # it may start (opening the Rerun sink can take seconds on a loaded machine)
+        link.declare_token(keys.alive(run, "viewer", 0, link.zid))
         scene = None
         if cfg.rerun:
             opts = rview.ViewOptions(trail_s=cfg.trail_s, camera="fit" if cfg.camera == "fit" else "follow")
@@ -334,7 +337,6 @@ def main(cfg: LiveConfig) -> int:
                             send_blueprint=None if rec is None else lambda bp: rec.send_blueprint(bp, make_active=True, make_default=True))
         viewer.started(run)
         print(f"viewer: following run {run!r} ({setup.scenario.name}, {setup.scenario.n} robots)", flush=True)
-        link.declare_token(keys.alive(run, "viewer", 0, link.zid))  # ready to draw: a world that awaits it starts
         return run_role(LiveFollow(viewer, cfg, run), inputs.recv, inputs.drain, link.take_all, lambda: bool(stop))
     except KeyboardInterrupt:
         return exits.INTERRUPTED
