@@ -14,7 +14,7 @@
 Everything here is also a name of the ``chatterfree`` package itself (``chatterfree.run``), imported
 on first use: ``import chatterfree`` alone loads no Zenoh, Rerun or matplotlib. Bad input raises
 the errors the command line prints: :class:`ScenarioError` (a scenario, with the key), ``ValueError``
-(an argument), :class:`VectorizedUnsupported`.
+(an argument), :class:`VectorizedUnsupported`, ``chatterfree.runtime.exits.UsageError`` (a log with no tick).
 
 Your own controller is a class named in the scenario (``[law] kind = "python"``); its protocol is
 :class:`UserLawProtocol`, and :func:`implicit_feedback` is the chatter-free sampled evaluation it
@@ -221,11 +221,12 @@ def open_log(path: str | os.PathLike[str]) -> Result:
     """The :class:`Result` of a co-simulation from its ``run.mcap`` alone (as ``chatterfree summarize``).
 
     A log cut short by a crash gives its complete prefix. The log's scenario is loaded as it
-    was run (a user law's entry must be importable here too).
+    was run (a user law's entry must be importable here too). A log with no readable tick raises
+    ``chatterfree.runtime.exits.UsageError`` with the line ``summarize`` prints (``PATH: no tick could be read (why)``).
     """
-    from chatterfree.recorder.runlog import load_run, run_summary
+    from chatterfree.recorder.runlog import load_ticks, run_summary
 
-    loaded = load_run(os.fspath(path))
+    loaded = load_ticks(os.fspath(path))
     summary = run_summary(loaded.scenario, loaded.trace, loaded.builder)
     return Result(loaded.scenario, summary, RunTrace.of(loaded.trace, loaded.scenario), "cosim", exit_code=None,
                   out=Path(path).resolve().parent)

@@ -108,6 +108,18 @@ def test_a_log_with_no_tick_is_refused_in_one_line(real_log, tmp_path, kind, com
     assert not out.exists()
 
 
+@pytest.mark.parametrize("kind", list(LOGS))
+def test_open_log_refuses_a_log_with_no_tick_with_the_same_line(real_log, tmp_path, kind):
+    import chatterfree
+    from chatterfree.runtime.exits import UsageError
+
+    make, reason = LOGS[kind]
+    log = make(real_log, tmp_path)
+    with pytest.raises(UsageError) as err:
+        chatterfree.open_log(log)
+    assert re.fullmatch(rf"{re.escape(str(log))}: no tick could be read \({reason}\)", str(err.value)), str(err.value)
+
+
 def test_a_log_with_some_ticks_gives_its_partial_summary(real_log, tmp_path):
     """The real log's first 120 clock, applied and event messages, as a log of a run that stopped there."""
     rl = read_run_log(real_log)
