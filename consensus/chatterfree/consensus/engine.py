@@ -21,6 +21,7 @@ from .agent import FollowerController
 from .delay import delay_links
 from .kinematics import Limits, apply_limits, step_unicycles
 from .references import leader_trajectory
+from .replay import FaultHistory
 from .resume import Outage, ResumePoint, ResumeRefused, inject_outage, replay_timeline
 from .topology import TopologyTimeline
 from .trace import Diverged, Trace
@@ -53,14 +54,20 @@ def world_apply(commanded: np.ndarray, previous: np.ndarray, alive: np.ndarray, 
 
 
 def run_inproc(sc: Scenario, progress: Callable[[int], None] | None = None, stop: Callable[[], bool] | None = None, *,
-               start: ResumePoint | None = None, outages: Sequence[Outage] = ()) -> Trace:
+               start: ResumePoint | None = None, outages: Sequence[Outage] = (), history: FaultHistory | None = None) -> Trace:
     """The run of ``sc``, from tick 0 or from ``start`` (then the trace holds ticks start.k .. K,
     its index 0 being tick start.k; events keep their absolute ticks). ``progress(k)`` after each
     tick; ``stop()`` is asked before each tick, and a True ends the run there with the ticks done
     so far (an interrupted run). ``outages`` are injected at their start ticks as the world
-    injects commands (they must start at or after the first tick)."""
+    injects commands (they must start at or after the first tick). ``history``: a
+    co-simulation's recorded links and robot outages, replayed instead of the timeline
+    (:mod:`.replay`; from tick 0, without a delay model)."""
     n, ticks, dt = sc.n, sc.ticks, sc.dt
     k0 = 0 if start is None else start.k
+    if history is not None:
+        if start is not None or outages or sc.topology.delay is not None:
+            raise ResumeRefused("a fault history is replayed from tick 0, without injected outages or a delay model")
+        history.check(n, len(sc.edge_list), ticks)
     planned: dict[int, list[Outage]] = {}
     for o in outages:
         if o.start < k0:
@@ -106,11 +113,18 @@ def run_inproc(sc: Scenario, progress: Callable[[int], None] | None = None, stop
             if stop is not None and stop():
                 return Trace(dt=dt, poses=poses[:r + 1], commanded=commanded[:r], applied=applied[:r], leader=ref[k0:k + 1],
                              edge_up=edge_up[:r], pin_up=pin_up[:r], events=events, delay=None if delay is None else delay[:r])
-            for o in planned.get(k, ()):
-                inject_outage(timeline, o)
-            state = timeline.advance()
-            if timeline.change is not None:
-                events.append(timeline.change)
+            if history is None:
+                for o in planned.get(k, ()):
+                    inject_outage(timeline, o)
+                state = timeline.advance()
+                if timeline.change is not None:
+                    events.append(timeline.change)
+            else:
+                state = history.link_state(k, timeline.segment_at(k))
+                alive, alive_t = history.moving(k, n), history.seen(k, n)
+                for i in history.rejoining(k):
+                    ctrls[i - 1] = FollowerController(sc.agent_config(i))
+                    ctrls[i - 1].u0_hat = history.seeds.get((i, k), ctrls[i - 1].u0_hat)
             edge_w, pin_w = timeline.weights(state.segment)
             snap: list[Pose] = [(float(p[0]), float(p[1]), float(p[2])) for p in poses[r]]
             hats = [c.u0_hat for c in ctrls]  # estimates of tick k-1 (Jacobi)
@@ -122,6 +136,9 @@ def run_inproc(sc: Scenario, progress: Callable[[int], None] | None = None, stop
                 snaps[k % depth] = snap
                 hat_rows[k % depth] = hats
             for i in range(1, n + 1):
+                if history is not None and not alive[i - 1]:
+                    commanded[r, i - 1] = (np.nan, np.nan)  # out: the world takes no control of it
+                    continue
                 if state.delay is None:
                     nbs = neighbour_inputs(i, links[i], state, edge_w, alive_t, pose_of, hat_of)
                     lead = leader_input(i, state, pin_w, row)

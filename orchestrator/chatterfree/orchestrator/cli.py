@@ -154,13 +154,17 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     from .analysis.compare import add_compare_parser
     from .analysis.delays import add_delays_parser
     from .analysis.sweep import add_sweep_parser
+    from .chaos.command import add_chaos_parser
     from .inject import add_inject_parser
     from .launch.compose import add_deploy_parsers
     from .launch.security import add_certs_parser
+    from .reproduce import add_reproduce_parser
     from .resume import add_resume_parser
 
     add_certs_parser(sub)
     add_resume_parser(sub)
+    add_reproduce_parser(sub)
+    add_chaos_parser(sub)
     add_inject_parser(sub)
     add_compare_parser(sub)
     add_delays_parser(sub)
@@ -303,6 +307,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         from .resume import cmd_resume
 
         return cmd_resume(args)
+    if cmd in ("reproduce", "chaos"):
+        from .chaos.command import cmd_chaos
+        from .reproduce import cmd_reproduce
+
+        return cmd_reproduce(args) if cmd == "reproduce" else cmd_chaos(args)
     if cmd == "inject":
         from .inject import cmd_inject
 

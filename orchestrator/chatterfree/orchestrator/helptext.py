@@ -50,6 +50,17 @@ COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
                "the cosim engine starts a fresh swarm that writes run-2.mcap, the inproc engine computes the rest here; both "
                "rewrite summary.json for the whole run and end on the uninterrupted trajectory (docs/faults.md).",
                ("chatterfree resume runs/paper", "chatterfree resume runs/paper --engine inproc")),
+    "reproduce": ("Re-run a co-simulation in process from RUN_DIR/run.mcap, applying exactly what the log recorded: the link "
+                  "state of every tick and each robot's outages (it stands still while out; a fresh controller at its "
+                  "rejoin). Writes summary.json to --out (default RUN_DIR/reproduced); exit 0 if the trajectory hash equals "
+                  "the run's, 3 if not, 2 for a log it cannot replay exactly (docs/faults.md).",
+                  ("chatterfree reproduce runs/paper", "chatterfree reproduce runs/paper --out /tmp/again")),
+    "chaos": ("Run a co-simulation under a seeded random fault schedule (written to DIR/chaos.json first): followers "
+              "killed and replaced, processes stopped and continued below and above --deadline, links dropped and robots "
+              "isolated, a duplicate controller, bursts of malformed samples. Then checks the invariants (the run ends and "
+              "leaves nothing behind, the log is whole, every fault and nothing else is recorded, the exact replay gives "
+              "the run's hash, the formation converges after the last fault) and prints a verdict; exit 0 only if all hold.",
+              ("chatterfree chaos paper --duration 120 --seed 7", "chatterfree chaos paper --duration 60 --seed 1 --rate 6 --out /tmp/chaos")),
     "inject": ("Take links of a running swarm down: drop I-J, isolate I, or drop-leader I (also spelt drop_leader), "
                "from the next tick for --for seconds of sim time (default: to the end).",
                ("chatterfree inject --run demo --connect tcp/127.0.0.1:7447 drop 1-2 --for 5",
