@@ -156,6 +156,22 @@ def test_missing_or_uncaused_events_break_faults_recorded(events):
     assert verdict(evidence(events=events)) == broken("faults_recorded")
 
 
+def test_a_second_burst_on_a_key_is_recorded_in_its_count():
+    """The world announces the first intrusion of a (key, source) only: a later burst shows in the count."""
+    again = Action(6, 5000, "malformed", key="clock", count=10)
+    done = [*DONE, Executed(6, "applied", 5000, 5100)]
+    assert verdict(evidence(), actions=[*ACTIONS, again], done=done) == dict.fromkeys(INVARIANTS, True)
+    ev = evidence()
+    ev.summary["intrusions"][0]["count"] = 1  # one sample counted for two bursts
+    assert verdict(ev, actions=[*ACTIONS, again], done=done) == broken("faults_recorded")
+
+
+def test_a_fault_skipped_or_never_reached_breaks_faults_recorded():
+    skipped = [*DONE[:5], Executed(5, "skipped", 9000, detail={"why": "not begun by tick 7200"})]
+    assert verdict(evidence(), done=skipped) == broken("faults_recorded")
+    assert verdict(evidence(), done=DONE[:5]) == broken("faults_recorded")
+
+
 def test_a_duplicate_that_was_not_refused_breaks_faults_recorded():
     done = [*DONE[:4], Executed(4, "applied", 3500, 3700, {"exit_code": 3}), DONE[5]]
     assert verdict(evidence(), done=done) == broken("faults_recorded")

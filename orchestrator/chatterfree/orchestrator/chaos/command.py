@@ -111,6 +111,7 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     chaos = ChaosRun(out / "scenario.toml", out, actions, ticks=sc.ticks, deadline=args.deadline, seed=args.seed, timeout=timeout)
     print(f"chatterfree chaos: {sc.name}, {sc.duration:g} s, seed {args.seed}: {len(actions)} faults scheduled "
           f"(written to {out / 'chaos.json'}); run id {chaos.run_id}", flush=True)
+    t0 = time.monotonic()
     result = chaos.run()
     leftovers = _leftovers(chaos.run_id, chaos.endpoint)
     run_dir = out / "run"
@@ -130,7 +131,7 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     verdict = check_all(actions, chaos.done, ev)
     write_json(out / "chaos.json", {**params, "schedule": schedule_to_json(actions),
                                     "executed": [vars(e) for e in chaos.done], "followers_started": chaos.extra_codes()})
-    write_json(out / "verdict.json", {**params, "run_exit_code": result.exit_code,
+    write_json(out / "verdict.json", {**params, "run_exit_code": result.exit_code, "wall_s": round(time.monotonic() - t0, 1),
                                       "invariants": [vars(v) for v in verdict], "held": all(v.held for v in verdict)})
     applied = sum(1 for e in chaos.done if e.status == "applied")
     print(f"{sc.name} under chaos: run exit {result.exit_code}, {applied} of {len(actions)} faults applied")

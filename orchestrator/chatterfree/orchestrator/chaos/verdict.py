@@ -85,12 +85,14 @@ def _faults_recorded(actions: Sequence[Action], done: Sequence[Executed], ev: Ev
     injects = [e for e in ev.events if e.get("type") == "inject"]
     intrusion_events = [e for e in ev.events if e.get("type") == "intrusion"]
     by_index = {a.index: a for a in actions}
+    bursts: dict[str | None, int] = {}
     explained: dict[str, set[int]] = {"fault": set(), "outage": set(), "inject": set(), "intrusion": set()}
-    why = []
+    why = [f"action {a.index} ({a.kind}) was never reached" for a in actions if a.index not in {e.index for e in done}]
     for e in done:
-        if e.status != "applied":
-            continue
         a = by_index[e.index]
+        if e.status != "applied":  # a schedule not applied whole is not a verified run
+            why.append(f"action {a.index} ({a.kind}) was {e.status}: {e.detail.get('why')}")
+            continue
         want = expectation(a, ev.deadline)
         if want == "fault":
             hit = [n for n, f in enumerate(faults) if f.get("robot") == a.robot and _in(f.get("tick"), e) and n not in explained["fault"]]
@@ -113,8 +115,12 @@ def _faults_recorded(actions: Sequence[Action], done: Sequence[Executed], ev: Ev
             else:
                 why.append(f"action {a.index} ({a.kind}, ticks {e.tick_from}-{e.tick_to}): no inject event")
         elif want == "intrusion":
+            # the world announces the first sample of each (key, source) as an event; later bursts on that key are in its count
+            bursts[a.key] = bursts.get(a.key, 0) + 1
             hit = [n for n, x in enumerate(intrusion_events) if x.get("key") == a.key and _in(x.get("k"), e)]
-            if hit and any(i.get("key") == a.key for i in intrusions):
+            earlier = any(x.get("key") == a.key and isinstance(x.get("k"), int) and x["k"] < e.tick_from for x in intrusion_events)
+            counted = sum(int(i.get("count") or 0) for i in intrusions if i.get("key") == a.key)
+            if (hit or earlier) and counted >= bursts[a.key]:
                 explained["intrusion"].update(hit)
             else:
                 why.append(f"action {a.index} (malformed on {a.key}, ticks {e.tick_from}-{e.tick_to}): no intrusion recorded")
