@@ -41,3 +41,18 @@ def positive_int(name: str, limit: int = 10_000_000) -> Callable[[str], int]:
         return val
 
     return parse
+
+
+def float_in(name: str, lo: float, hi: float, *, above_lo: bool = False) -> Callable[[str], float]:
+    """A number in [lo, hi] (in (lo, hi] with ``above_lo``); NaN is never in range."""
+
+    def parse(text: str) -> float:
+        try:
+            val = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not ((lo < val if above_lo else lo <= val) and val <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in {'(' if above_lo else '['}{lo:g}, {hi:g}], got {text!r}")
+        return val
+
+    return parse

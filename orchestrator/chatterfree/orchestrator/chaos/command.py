@@ -32,26 +32,6 @@ MAX_DURATION_S = 3600.0
 GONE_WAIT_S = 20.0
 
 
-def _duration(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--duration needs a number of seconds, got {text!r}") from None
-    if not (0.0 < v <= MAX_DURATION_S):
-        raise argparse.ArgumentTypeError(f"--duration must be in (0, {MAX_DURATION_S:g}] s, got {text}")
-    return v
-
-
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--rate needs a number of faults per minute, got {text!r}") from None
-    if not (0.0 <= v <= MAX_RATE):
-        raise argparse.ArgumentTypeError(f"--rate must be in [0, {MAX_RATE:g}] faults per minute of sim time, got {text}")
-    return v
-
-
 def _seed(text: str) -> int:
     if not text.isdigit() or int(text) >= 2**63:
         raise argparse.ArgumentTypeError(f"--seed needs an integer in 0..2**63-1, got {text!r}")
@@ -59,13 +39,13 @@ def _seed(text: str) -> int:
 
 
 def add_chaos_parser(sub: Any) -> None:
-    from ..argtypes import positive_float
+    from ..argtypes import float_in, positive_float
 
     p = sub.add_parser("chaos", help="a co-simulation under seeded random faults, then its invariants and a verdict")
     p.add_argument("scenario", help="built-in name or TOML file")
-    p.add_argument("--duration", type=_duration, default=None, help="seconds of sim time (default: the scenario's)")
+    p.add_argument("--duration", type=float_in("--duration", 0.0, MAX_DURATION_S, above_lo=True), default=None, help="seconds of sim time (default: the scenario's)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the fault schedule (default 0)")
-    p.add_argument("--rate", type=_rate, default=6.0,
+    p.add_argument("--rate", type=float_in("--rate", 0.0, MAX_RATE), default=6.0,
                    help="faults per minute of sim time (default 6; every schedule holds one fault of each kind at least)")
     p.add_argument("--deadline", type=positive_float("--deadline"), default=2.0, help="seconds a tick waits for a control (default 2.0)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/chaos-<scenario>-<seed>-<time>)")
