@@ -48,6 +48,8 @@ def add_chaos_parser(sub: Any) -> None:
     p.add_argument("--rate", type=float_in("--rate", 0.0, MAX_RATE), default=6.0,
                    help="faults per minute of sim time (default 6; every schedule holds one fault of each kind at least)")
     p.add_argument("--deadline", type=positive_float("--deadline"), default=2.0, help="seconds a tick waits for a control (default 2.0)")
+    p.add_argument("--startup-timeout", type=positive_float("--startup-timeout"), default=None,
+                   help="seconds to wait for every process (default: as for run)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/chaos-<scenario>-<seed>-<time>)")
 
 
@@ -88,7 +90,9 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     write_json(out / "chaos.json", {**params, "schedule": schedule_to_json(actions)})
     stops = sum(a.seconds for a in actions if a.kind in ("stop", "kill"))
     timeout = max(300.0, sc.ticks / 20.0 + stops + 60.0 * math.ceil(len(actions) / 4))
-    chaos = ChaosRun(out / "scenario.toml", out, actions, ticks=sc.ticks, deadline=args.deadline, seed=args.seed, timeout=timeout)
+    startup = () if args.startup_timeout is None else ("--startup-timeout", repr(args.startup_timeout))
+    chaos = ChaosRun(out / "scenario.toml", out, actions, ticks=sc.ticks, deadline=args.deadline, seed=args.seed, timeout=timeout,
+                     flags=startup)
     print(f"chatterfree chaos: {sc.name}, {sc.duration:g} s, seed {args.seed}: {len(actions)} faults scheduled "
           f"(written to {out / 'chaos.json'}); run id {chaos.run_id}", flush=True)
     t0 = time.monotonic()

@@ -124,9 +124,9 @@ class ChaosRun:
     """One co-simulation of ``scenario`` under ``actions``; :meth:`run` returns the run's result."""
 
     def __init__(self, scenario: Path, out: Path, actions: list[Action], *, ticks: int, deadline: float, seed: int,
-                 timeout: float) -> None:
+                 timeout: float, flags: tuple[str, ...] = ()) -> None:
         self.scenario, self.out, self.actions, self.ticks = scenario, out, actions, ticks
-        self.deadline, self.seed, self.timeout = deadline, seed, timeout
+        self.deadline, self.seed, self.timeout, self.flags = deadline, seed, timeout, flags
         self.run_id = f"chaos{seed}-{secrets.token_hex(3)}"
         self.endpoint = free_tcp_endpoint()
         self.logs = out / "chaos-logs"
@@ -219,7 +219,7 @@ class ChaosRun:
     def run(self) -> RunResult:
         self.out.mkdir(parents=True, exist_ok=True)
         self.proc = CosimProcess(self.scenario, self.out / "run", "--deadline", repr(self.deadline), "--no-figures", "--quiet",
-                                 run_id=self.run_id, listen=self.endpoint, console=self.out / "console")
+                                 *self.flags, run_id=self.run_id, listen=self.endpoint, console=self.out / "console")
         try:
             session = open_session(mode="client", connect=[self.endpoint], open_timeout=60.0)
             try:
