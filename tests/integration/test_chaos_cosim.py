@@ -24,10 +24,15 @@ from support.procs import chatterfree_cmd, role_pid, run_processes, wait_gone
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
+# What these tests check starts once the run is under way; the start-up of 7 processes on a machine
+# whose load average jumps to 100-250 (other jobs) has been seen to take longer than 30 s.
+STARTUP_S = 120.0
+
 
 def test_a_fixed_seed_chaos_run_holds_every_invariant(tmp_path):
     out = tmp_path / "chaos"
-    p = subprocess.run(chatterfree_cmd() + ["chaos", "paper", "--duration", "60", "--seed", "3", "--rate", "0", "--out", str(out)],
+    p = subprocess.run(chatterfree_cmd() + ["chaos", "paper", "--duration", "60", "--seed", "3", "--rate", "0",
+                                            "--startup-timeout", repr(STARTUP_S), "--out", str(out)],
                        capture_output=True, text=True, timeout=360)
     print("\n" + p.stdout + p.stderr[-2000:])
     verdict = json.loads((out / "verdict.json").read_text())
@@ -44,12 +49,12 @@ def test_an_outside_script_that_kills_and_restarts_a_follower_8_times_is_reprodu
     """Kill follower 2 and start a replacement at once, 8 times, the next kill 1 s after the robot
     is back: 8 faults and 8 outages, and reproduce gives the run's hash. 150 s of sim time leave
     room for the replacements' start-up (a few seconds each on a loaded machine)."""
-    run = cosim(short_scenario(duration=150.0), deadline=2.0)
+    run = cosim(short_scenario(duration=150.0), deadline=2.0, extra=("--startup-timeout", repr(STARTUP_S)))
     started = []
     watch = ClockWatch()
     with Intruder(run.endpoint, run.run_id) as spy:
         spy.session.declare_subscriber(spy.head + "clock", watch.on_clock)
-        spy.wait_tick(200, timeout=90)
+        spy.wait_tick(200, timeout=STARTUP_S + 30)
         back = []
         for n in range(8):
             os.kill(started[-1].pid if started else role_pid(run.run_id, "follower", 2), signal.SIGKILL)
