@@ -77,3 +77,33 @@ def test_an_outside_script_that_kills_and_restarts_a_follower_8_times_is_reprodu
     assert rcode == exits.OK and r["matches"] and r["run_trajectory_sha256"] == s["trajectory_sha256"]
     assert json.loads((run.out / "reproduced" / "summary.json").read_text())["trajectory_sha256"] == s["trajectory_sha256"]
     assert wait_gone(run.run_id, 30) == []
+
+
+def test_a_chaos_run_that_is_terminated_leaves_nothing_behind(tmp_path):
+    """SIGTERM while the faults are being applied: exit 5, every process we or the run started gone."""
+    out = tmp_path / "chaos"
+    with open(tmp_path / "chaos.stdout", "wb") as log:
+        proc = subprocess.Popen(chatterfree_cmd() + ["chaos", "paper", "--duration", "60", "--seed", "5", "--rate", "0",
+                                                     "--startup-timeout", repr(STARTUP_S), "--out", str(out)],
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        end = time.monotonic() + STARTUP_S + 30
+        found = None
+        while time.monotonic() < end and proc.poll() is None:  # until the first fault has been applied
+            if (out / "run" / "logs" / "world.log").is_file() and "run id" in (tmp_path / "chaos.stdout").read_text():
+                run_id = (tmp_path / "chaos.stdout").read_text().split("run id ")[1].split()[0]
+                if any("--id" in p.cmdline() and p.pid != proc.pid for p in run_processes(run_id)):
+                    found = run_id
+                    break
+            time.sleep(0.2)
+        assert found is not None, (tmp_path / "chaos.stdout").read_text()
+        time.sleep(8.0)  # the schedule under way (its first fault starts at tick 300)
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    print(f"\nchaos terminated: exit {code}; {(tmp_path / 'chaos.stdout').read_text().strip().splitlines()[-1]}")
+    assert code == exits.INTERRUPTED
+    assert wait_gone(found, 30) == []

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,10 @@ def add_chaos_parser(sub: Any) -> None:
     p.add_argument("--startup-timeout", type=positive_float("--startup-timeout"), default=None,
                    help="seconds to wait for every process (default: as for run)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/chaos-<scenario>-<seed>-<time>)")
+
+
+def _interrupted(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _leftovers(run_id: str, endpoint: str) -> list[str]:
@@ -96,7 +101,11 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     print(f"chatterfree chaos: {sc.name}, {sc.duration:g} s, seed {args.seed}: {len(actions)} faults scheduled "
           f"(written to {out / 'chaos.json'}); run id {chaos.run_id}", flush=True)
     t0 = time.monotonic()
-    result = chaos.run()
+    previous = signal.signal(signal.SIGTERM, _interrupted)  # SIGTERM as Ctrl-C: the run and our followers are stopped
+    try:
+        result = chaos.run()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     leftovers = _leftovers(chaos.run_id, chaos.endpoint)
     run_dir = out / "run"
     log_summary, events = None, []
