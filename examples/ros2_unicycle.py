@@ -8,15 +8,17 @@ sees it like any robot, and a controller on rmw_zenoh drives it.
 
 Safety as on a real robot: a command older than ``--timeout`` seconds stops it (v = omega = 0).
 Samples on cmd_vel that are not rmw_zenoh Twists are counted by reason and never stop it. SIGINT or
-SIGTERM ends it with one line: what it received and published.
+SIGTERM ends it with one line: what it received and published (and, with ``--report FILE``, the
+same as JSON: twists, last_twist, odometry, final_pose, rejected).
 
 Usage: python examples/ros2_unicycle.py --connect tcp/127.0.0.1:7447 --id 1 [--pose X,Y,THETA]
-       [--namespace 'robot{i}'] [--domain 0] [--rate 100] [--timeout 0.5] [--distro jazzy]
+       [--namespace 'robot{i}'] [--domain 0] [--rate 100] [--timeout 0.5] [--distro jazzy] [--report FILE]
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import math
 import signal
 import struct
@@ -48,6 +50,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="odometry rate in Hz (default 100)")
     ap.add_argument("--timeout", type=float, default=0.5, help="a command older than this (s) stops the robot (default 0.5)")
     ap.add_argument("--distro", default="jazzy", choices=sorted(STORES), help="type hashes of this distro (default jazzy)")
+    ap.add_argument("--report", default=None, metavar="FILE", help="on exit, write what it received and published as JSON here")
     args = ap.parse_args()
     x, y, theta = (float(v) for v in args.pose.split(","))
     ns = "/" + args.namespace.replace("{i}", str(args.id)).strip("/")
@@ -102,9 +105,11 @@ def main() -> int:
     tokens = [session.liveliness().declare_token(t) for t in (node, odom_token, cmd_token)]
     pub = session.declare_publisher(odom_key, congestion_control=zenoh.CongestionControl.DROP)
     sub = session.declare_subscriber(cmd_key, on_cmd)
-    stop = threading.Event()
+    # a plain flag, not a threading.Event: a handler that sets an Event can deadlock on the
+    # Event's own lock when the signal lands while the main thread is inside Event.wait
+    stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _frame: stop.append(signum))
 
     try:
         return run(args, store, session, pub, (x, y, theta), lock, latest, counts, rejected, gid, ns, stop)
@@ -126,7 +131,7 @@ def run(args, store, session, pub, pose, lock, latest, counts, rejected, gid, ns
     next_at = last
     seq = 0
     v = w = 0.0
-    while not stop.is_set():
+    while not stop:
         now = time.monotonic()
         dt, last = now - last, now
         # exact unicycle step over dt with the command held since the last step
@@ -154,12 +159,16 @@ def run(args, store, session, pub, pose, lock, latest, counts, rejected, gid, ns
         pub.put(bytes(store.serialize_cdr(msg, ODOM)), attachment=struct.pack("<qqB16s", seq, stamp_ns, 16, gid))
         counts["odometry"] += 1
         next_at += period
-        stop.wait(max(0.0, next_at - time.monotonic()))
+        time.sleep(max(0.0, next_at - time.monotonic()))
     with lock:
         v_last, w_last = latest["twist"]  # type: ignore[misc]
         line = (f"ros2_unicycle {ns[1:]}: received {counts['twists']} twists (last v={v_last:g} omega={w_last:g}), published "
                 f"{counts['odometry']} odometry, final pose {x:.6f},{y:.6f},{theta:.6f}, rejected {dict(sorted(rejected.items()))}")
     print(line, flush=True)
+    if args.report:
+        with open(args.report, "w") as f:
+            json.dump({"robot": ns[1:], "twists": counts["twists"], "last_twist": [v_last, w_last], "odometry": counts["odometry"],
+                       "final_pose": [x, y, theta], "rejected": dict(sorted(rejected.items()))}, f)
     return 0
 
 

@@ -183,6 +183,9 @@ def _add_role_parsers(sub: Any, only: str | None) -> None:
         _add_transport(p)
         p.add_argument("--deadline", type=positive_float("--deadline"), default=2.0, help="seconds a tick waits for a control")
         _add_realtime(p)
+        from .ros2cli import add_world_plant_flags
+
+        add_world_plant_flags(p)
     if only in (None, "leader"):
         p = sub.add_parser("leader", help="run the leader process of a co-simulation")
         _add_transport(p)
@@ -343,6 +346,10 @@ def role_config(args: argparse.Namespace) -> Any:
 
 def _cmd_role(args: argparse.Namespace) -> int:
     cfg = role_config(args)
+    if args.command == "world" and args.plant == "ros2":
+        from .ros2cli import world_plant_main
+
+        return world_plant_main(args, cfg)
     if args.command == "world" and args.realtime:
         from chatterfree.world.realtime import main as role_main
     elif args.command == "world":
@@ -389,13 +396,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from chatterfree.consensus.scenario import load_scenario
     from chatterfree.runtime.files import prepare_out_dir
 
-    from .ros2cli import run_ros2_argv
+    from .ros2cli import run_plant_argv, run_ros2_argv
     from .view.cliargs import run_viewer_argv
 
     sc = load_scenario(args.scenario)
     viewer = run_viewer_argv(args)
     ros2 = run_ros2_argv(args)
     realtime = realtime_settings(args)
+    plant = run_plant_argv(args)
     if realtime is not None and args.engine != "cosim":
         raise UsageError(f"--realtime runs the co-simulation; the {args.engine} engine has no wall clock")
     if args.engine == "cosim":
@@ -424,7 +432,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
                                   mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
-                                  secure=args.secure, insecure=args.insecure, realtime=realtime,
+                                  secure=args.secure, insecure=args.insecure, realtime=realtime, plant=plant,
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)
     return code

@@ -10,12 +10,14 @@ from typing import Any
 
 from chatterfree.runtime.exits import UsageError
 
-__all__ = ["add_ros2_parsers", "add_run_ros2_flags", "run_ros2_argv", "cmd_ros2", "cmd_rosbag", "domain"]
+__all__ = ["add_ros2_parsers", "add_run_ros2_flags", "run_ros2_argv", "run_plant_argv", "add_world_plant_flags", "world_plant_main",
+           "cmd_ros2", "cmd_rosbag", "domain"]
 
 DISTROS = ("jazzy", "kilted", "rolling", "humble")
 FORMATS = ("rmw_zenoh", "ros2dds")
 SECURE_DDS = ("--format ros2dds cannot run with --secure: the DDS bridge's keys are bare topic names, which the access "
               "rules cannot tell from other keys (use the rmw_zenoh format)")
+PLANTS = ("integrator", "ros2")
 CMD_VEL_WARNING = ("warning: --publish-cmd-vel puts the simulation's commands on /<namespace>/cmd_vel: any robot listening "
                    "there on ROS 2 domain {domain} will move")
 
@@ -76,9 +78,14 @@ def add_ros2_parsers(sub: Any, transport: Any, *, rosbag: bool = True) -> None:
 
 def add_run_ros2_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ros2", action="store_true", help="cosim: mirror the run on a ROS 2 graph (`chatterfree ros2` beside the swarm)")
-    p.add_argument("--domain", type=domain, default=None, help="with --ros2: ROS_DOMAIN_ID, 0..232 (default 0)")
-    p.add_argument("--namespace", default=None, metavar="TEMPLATE", help="with --ros2: namespace of robot i (default robot{i})")
-    p.add_argument("--distro", default=None, choices=DISTROS, help="with --ros2: the distro of the type hashes (default jazzy)")
+    p.add_argument("--plant", default=None, choices=PLANTS,
+                   help="with --realtime: ros2 drives ROS 2 robots (Twist on cmd_vel, poses from odom) instead of integrating "
+                        "them (default integrator; docs/ros2.md)")
+    p.add_argument("--domain", type=domain, default=None, help="with --ros2 or --plant ros2: ROS_DOMAIN_ID, 0..232 (default 0)")
+    p.add_argument("--namespace", default=None, metavar="TEMPLATE",
+                   help="with --ros2 or --plant ros2: namespace of robot i (default robot{i})")
+    p.add_argument("--distro", default=None, choices=DISTROS,
+                   help="with --ros2 or --plant ros2: the distro of the type hashes (default jazzy)")
     p.add_argument("--ros2-format", default=None, choices=FORMATS, help="with --ros2: rmw_zenoh (default) or ros2dds")
     p.add_argument("--publish-cmd-vel", action="store_true", help="with --ros2: also publish the applied commands on cmd_vel (warns)")
 
@@ -88,8 +95,8 @@ def run_ros2_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     given = {"--domain": args.domain, "--namespace": args.namespace, "--distro": args.distro, "--ros2-format": args.ros2_format}
     if not args.ros2:
         for flag, value in [*given.items(), ("--publish-cmd-vel", args.publish_cmd_vel or None)]:
-            if value is not None:
-                raise UsageError(f"{flag} needs --ros2")
+            if value is not None and not (args.plant == "ros2" and flag in _GRAPH_FLAGS):
+                raise UsageError(f"{flag} needs --ros2" + (" or --plant ros2" if flag in _GRAPH_FLAGS else ""))
         return None
     if args.engine != "cosim":
         raise UsageError("--ros2 needs the cosim engine (the bridge reads the swarm over Zenoh)")
@@ -109,6 +116,51 @@ def run_ros2_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
         print("chatterfree run: " + CMD_VEL_WARNING.format(domain=args.domain or 0), file=sys.stderr, flush=True)
         argv.append("--publish-cmd-vel")
     return tuple(argv)
+
+
+_GRAPH_FLAGS = ("--domain", "--namespace", "--distro")
+
+
+def run_plant_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """The world's plant flags of ``chatterfree run --plant ros2`` (its graph: domain, namespace,
+    distro), or None for the built-in integrator; UsageError for a ROS 2 plant without --realtime."""
+    if args.plant in (None, "integrator"):
+        return None
+    if not args.realtime:
+        raise UsageError("--plant ros2 needs --realtime (the robots move on their own clock, not in lockstep)")
+    _require()
+    argv = ["--plant", "ros2"]
+    if args.domain is not None:
+        argv += ["--domain", str(args.domain)]
+    if args.namespace is not None:
+        argv += ["--namespace", _namespace(args.namespace)]
+    if args.distro is not None:
+        argv += ["--distro", args.distro]
+    return tuple(argv)
+
+
+def add_world_plant_flags(p: argparse.ArgumentParser) -> None:
+    """``chatterfree world``'s plant: the built-in integrator, or ROS 2 robots on a graph."""
+    p.add_argument("--plant", default="integrator", choices=PLANTS,
+                   help="with --realtime: ros2 drives ROS 2 robots instead of integrating them (default integrator)")
+    _add_graph_flags(p, prefix="with --plant ros2: ")
+
+
+def world_plant_main(args: argparse.Namespace, cfg: Any) -> int:
+    """``chatterfree world --realtime --plant ros2``: the real-time world driving the robots of a ROS 2 graph."""
+    _require()
+    if not args.realtime:
+        raise UsageError("--plant ros2 needs --realtime (the robots move on their own clock, not in lockstep)")
+    from chatterfree.ros2.plant import PlantConfig, Ros2Plant
+    from chatterfree.runtime.process import run_process
+    from chatterfree.world import realtime
+
+    pcfg = PlantConfig(domain=args.domain, namespace=_namespace(args.namespace), distro=args.distro, deadline=args.deadline)
+
+    def build(rc: Any, setup: Any, out: Any, link: Any) -> Any:
+        return realtime.build(rc, setup, out, link, plant=Ros2Plant.on_link(pcfg, setup.scenario, link))
+
+    return run_process(cfg, build)
 
 
 def cmd_ros2(args: argparse.Namespace) -> int:

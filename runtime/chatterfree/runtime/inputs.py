@@ -4,7 +4,7 @@ Every key of the run (``chatterfree/<run>/...``) is declared on the Link as the 
 :class:`~.role.Sub` says. A role may also read keys outside the run (a plant reads its
 robots' own topics, which another system names): those are subscribed on the Link's
 session with a callback that only appends to a bounded queue, taken by the role's own
-thread like everything else (no thread of ours). Nothing wakes the loop when such a sample
+thread like everything else (no thread of ours), attachments kept. Nothing wakes the loop when such a sample
 arrives, so while any is declared the loop looks at them at least every ``OUTSIDE_POLL_S``,
 and whenever it wakes for anything else.
 """
@@ -42,9 +42,10 @@ class _Outside:
             self.dropped += 1
             if not self.ring:
                 return
-        info = sample.source_info
+        info, att = sample.source_info, sample.attachment
         self.queue.append(Item(self.tag, str(sample.key_expr), sample.payload.to_bytes(),
-                               None if info is None else str(info.source_id.zid), time.monotonic_ns()))
+                               None if info is None else str(info.source_id.zid), time.monotonic_ns(),
+                               None if att is None else att.to_bytes()))
 
 
 class Inputs:

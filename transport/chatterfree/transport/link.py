@@ -67,6 +67,7 @@ class Item(NamedTuple):
     payload: bytes  # PUT or DELETE for liveliness changes
     source: str | None  # zid of the publishing session, if it stamped its samples
     t_ns: int  # time.monotonic_ns() when the role's thread took it
+    attachment: bytes | None = None  # the sample's attachment (kept for keys outside the run: another system's metadata)
 
 
 def _wake_key(key_expr: str) -> str:

@@ -13,7 +13,7 @@ Tick k, in :meth:`World.begin_tick` and :meth:`World.end_tick`:
    (``world/realtime.py``). A control of another tick, of a dead robot, or a second one for
    the same tick is refused and counted;
 4. apply the policy (robots without a control stop) and the actuator limits, publish
-   ``applied`` k, hand the applied controls to the plant (``world/plant.py``: by default the
+   ``applied`` k, hand the applied controls to the plant (``runtime/plant.py``; by default the
    exact unicycle step), and begin tick k+1.
 
 Who takes part, and which robot is out or rejoins, is ``world/membership.py``; the end of

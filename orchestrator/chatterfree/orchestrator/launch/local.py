@@ -114,13 +114,14 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
               zenoh_config: str | None, figures: bool, mcap: bool, progress: Callable[[int], None] | None = None,
               settings: dict[str, object] | None = None, viewer: tuple[str, ...] | None = None, secure: bool = False,
               insecure: bool = False, realtime: dict[str, float | int] | None = None, say: Callable[[str], None] | None = None,
-              logs: str = "logs", ros2: tuple[str, ...] | None = None) -> tuple[int, dict[str, Any]]:
+              logs: str = "logs", ros2: tuple[str, ...] | None = None, plant: tuple[str, ...] | None = None) -> tuple[int, dict[str, Any]]:
     """Run ``sc`` as a co-simulation of local processes; returns (exit code, summary). ``viewer``: the
     flags of a live viewer child (``chatterfree view``), or None for none; ``secure``: fresh
     credentials for this run, mutual TLS and access control; ``realtime``: the world's
     real-time settings (``{"speed": X[, "max_missed": N]}``), or None for lockstep; ``say``: where
     start-up progress goes; ``logs``: the subdirectory of ``out`` for the processes' logs; ``ros2``: the
-    flags of a ROS 2 bridge child (``chatterfree ros2``), or None for none."""
+    flags of a ROS 2 bridge child (``chatterfree ros2``), or None for none; ``plant``: the world's plant
+    flags (``--plant ros2 ...``), or None for the built-in integrator."""
     run_id = run_id if run_id is not None else f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
     try:
         keys.validate_run_id(run_id)
@@ -152,7 +153,8 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
         endpoint = client_endpoint(listen)
         services = plan(sc.origin, sc.n, run=run_id, connect=endpoint, out=str(out), router="world", listen=listen,
                         startup_timeout=startup_timeout, deadline=deadline, zenoh_config=zenoh_config, figures=figures, mcap=mcap,
-                        viewer=viewer, secure=str(creds) if creds else None, insecure=insecure, realtime=realtime, ros2=ros2)
+                        viewer=viewer, secure=str(creds) if creds else None, insecure=insecure, realtime=realtime, ros2=ros2,
+                        plant=plant)
         swarm = Swarm(out / logs, env=child_env(sc))
         # the world first: it is the run's router, and every other child's start-up window
         # (--startup-timeout) then begins with the router up, however slowly the world started

@@ -68,13 +68,15 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
          startup_timeout: float = DEFAULT_STARTUP_TIMEOUT, deadline: float | None = None, zenoh_config: str | None = None,
          figures: bool = True, mcap: bool = True, serve_extra: tuple[str, ...] = (),
          viewer: tuple[str, ...] | None = None, secure: str | None = None, insecure: bool = False,
-         realtime: dict[str, float | int] | None = None, ros2: tuple[str, ...] | None = None) -> list[Service]:
+         realtime: dict[str, float | int] | None = None, ros2: tuple[str, ...] | None = None,
+         plant: tuple[str, ...] | None = None) -> list[Service]:
     """Every process of a run of ``n`` followers; ``scenario`` is what ``serve`` loads.
 
     ``viewer``: the flags of a live viewer (``chatterfree view``), or None for no viewer;
     ``secure``: the root of the run's credentials as the processes see it; ``realtime``:
     ``{"speed": X[, "max_missed": N]}`` for a world that ticks on the wall clock, or None;
-    ``ros2``: the flags of a ROS 2 bridge (``chatterfree ros2``), or None for none.
+    ``ros2``: the flags of a ROS 2 bridge (``chatterfree ros2``), or None for none; ``plant``: the
+    world's plant flags (``--plant ros2 ...``), or None for the built-in integrator.
     """
     if router not in ("serve", "world"):
         raise ValueError(f"router must be 'serve' or 'world', got {router!r}")
@@ -89,6 +91,7 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
         timing += ("--realtime", "--speed", _fmt(float(realtime["speed"])))
         if realtime.get("max_missed") is not None:
             timing += ("--max-missed", str(int(realtime["max_missed"])))
+    timing += plant or ()
     exposed = ("--insecure",) if insecure else ()
     services: list[Service] = []
     if router == "serve":

@@ -51,6 +51,7 @@ class RosPublisher:
 
     def __init__(self, session: zenoh.Session, key: str, entity: EntityInfo | None, reliable: bool, block: bool = False) -> None:
         self.key = key
+        self.session = session
         self.entity = entity
         self.gid = entity.gid() if entity is not None else b""
         self.sequence = 0
@@ -59,14 +60,18 @@ class RosPublisher:
             reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT)
         self.token = session.liveliness().declare_token(entity.token()) if entity is not None else None
 
-    def put(self, payload: bytes, source_ns: int | None = None) -> None:
-        """Publish one message (``source_ns``: its source timestamp, default now, ns since the epoch)."""
-        if self.entity is None:
-            self.pub.put(payload)
-            return
-        self.sequence += 1
-        self.pub.put(payload, attachment=pack_attachment(self.sequence, time.time_ns() if source_ns is None else source_ns,
-                                                         self.gid))
+    def put(self, payload: bytes, source_ns: int | None = None, *, last: bool = False) -> None:
+        """Publish one message (``source_ns``: its source timestamp, default now, ns since the epoch).
+        ``last``: a message that must not be dropped (a stop command as the process leaves): sent
+        at once (express) with BLOCK congestion control, whatever this publisher's own."""
+        att = None
+        if self.entity is not None:
+            self.sequence += 1
+            att = pack_attachment(self.sequence, time.time_ns() if source_ns is None else source_ns, self.gid)
+        if last:
+            self.session.put(self.key, payload, congestion_control=zenoh.CongestionControl.BLOCK, express=True, attachment=att)
+        else:
+            self.pub.put(payload, attachment=att)
 
     def close(self) -> None:
         _undeclare(self.token, self.pub)
@@ -223,6 +228,14 @@ class RosNode:
 
         self._watches.append(self.session.declare_subscriber(self.key(topic.name, topic.msgtype), on_sample,
                                                              allowed_origin=zenoh.Locality.REMOTE))
+
+    def announce_subscription(self, topic: Topic) -> str:
+        """Declare this node's subscription of ``topic`` on the ROS 2 graph (its ``MS`` token in the
+        rmw_zenoh format) for samples the caller takes itself; returns the topic's data key."""
+        entity = self._entity("MS", topic.name, topic.msgtype, topic.qos)
+        if entity is not None:
+            self._watches.append(self.session.liveliness().declare_token(entity.token()))
+        return self.key(topic.name, topic.msgtype)
 
     def subscriber(self, topic: Topic, capacity: int = 64) -> RosSubscriber:
         entity = self._entity("MS", topic.name, topic.msgtype, topic.qos)

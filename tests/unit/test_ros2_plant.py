@@ -1,0 +1,140 @@
+"""The ROS 2 plant (robots in the loop) without Zenoh: decoded odometry in, Twists out."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from chatterfree.consensus.kinematics import Limits
+from chatterfree.ros2.plant import TAG, PlantConfig, Ros2Plant
+from chatterfree.transport.link import Item
+from chatterfree.transport.ros2.cdr import OdometryEncoder, decode_twist
+from chatterfree.transport.ros2.messages import yaw_quaternion
+from chatterfree.transport.ros2.rmw import pack_attachment
+
+GID = bytes(range(16))
+WALL0 = 1_700_000_000_000_000_000
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.mono = 0
+        self.wall = WALL0
+
+
+class Sent:
+    def __init__(self) -> None:
+        self.twists: list[tuple[int, tuple[float, float], bool]] = []
+
+    def send(self, i: int, twist: bytes, *, last: bool = False) -> None:
+        t = decode_twist(twist)
+        self.twists.append((i, (t.linear[0], t.angular[2]), last))
+
+
+def make(n: int = 2, limits: Limits = Limits(v_max=1.0, omega_max=2.0), deadline: float = 0.5) -> tuple[Ros2Plant, Sent, Clock]:
+    clock, sent = Clock(), Sent()
+    plant = Ros2Plant(PlantConfig(deadline=deadline), n, limits, sent, [f"0/robot{i}/odom/T/H" for i in range(1, n + 1)],
+                      now_ns=lambda: clock.mono, wall_ns=lambda: clock.wall)
+    return plant, sent, clock
+
+
+def odom(i: int, pose: tuple[float, float, float], stamp_ns: int, t_ns: int, *, seq: int = 1, gid: bytes = GID,
+         attachment: bytes | None = b"", payload: bytes | None = None) -> Item:
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    x, y, yaw = pose
+    body = OdometryEncoder(f"robot{i}/odom", f"robot{i}/base_link").pack(sec, nsec, (x, y, 0.0), yaw_quaternion(yaw),
+                                                                          (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    att = pack_attachment(seq, stamp_ns, gid) if attachment == b"" else attachment
+    return Item(f"{TAG}{i}", f"0/robot{i}/odom/T/H", body if payload is None else payload, "zid", t_ns, att)
+
+
+def test_tick_zero_waits_for_every_robots_first_odometry_and_poses_are_the_newest():
+    plant, _sent, clock = make()
+    assert [s.key_expr for s in plant.subscriptions()] == ["0/robot1/odom/T/H", "0/robot2/odom/T/H"]
+    assert all(s.tag.startswith(TAG) and s.mode == "ring" for s in plant.subscriptions())
+    assert plant.missing() == ["odometry of robot 1", "odometry of robot 2"]
+    assert plant.take(odom(1, (1.0, 2.0, 0.5), WALL0, 0)) is None
+    assert plant.missing() == ["odometry of robot 2"]
+    assert plant.take(odom(2, (3.0, 4.0, -1.0), WALL0, 0)) is None
+    assert plant.take(odom(1, (1.5, 2.5, 0.25), WALL0 + 10_000_000, 10_000_000, seq=2)) is None
+    assert plant.missing() == []
+    clock.wall = WALL0 + 14_000_000
+    np.testing.assert_allclose(plant.poses(0), [[1.5, 2.5, 0.25], [3.0, 4.0, -1.0]])
+    rep = plant.report()
+    per = rep["per_robot"]
+    assert per[0]["pose_age"]["count"] == 1 and per[0]["pose_age"]["mean_ms"] == pytest.approx(4.0)
+    assert per[1]["pose_age"]["max_ms"] == pytest.approx(14.0)
+    assert rep["pose_age"]["count"] == 2 and rep["pose_age"]["p95_ms"] is not None
+    assert per[0]["odometry"] == 2 and per[1]["odometry"] == 1
+
+
+def test_nothing_measured_is_null():
+    plant, _sent, _clock = make()
+    rep = plant.report()
+    assert rep["pose_age"] == {"count": 0, "mean_ms": None, "median_ms": None, "p95_ms": None, "max_ms": None}
+    assert rep["stopped"] is None
+
+
+def test_a_robot_whose_odometry_stops_for_the_deadline_is_a_fault_until_it_speaks_again():
+    plant, _sent, clock = make(deadline=0.5)
+    for i in (1, 2):
+        plant.take(odom(i, (0.0, 0.0, 0.0), WALL0, 0))
+    clock.mono = 400_000_000
+    plant.take(odom(2, (0.0, 0.0, 0.0), WALL0 + 400_000_000, clock.mono, seq=2))
+    assert plant.faults() == {}
+    clock.mono = 600_000_000
+    assert plant.faults() == {1: "odometry_stale"}
+    assert plant.faults() == {1: "odometry_stale"}
+    plant.take(odom(1, (0.1, 0.0, 0.0), WALL0 + 600_000_000, clock.mono, seq=2))
+    assert plant.faults() == {}
+    assert [r["stale_faults"] for r in plant.report()["per_robot"]] == [1, 0]
+
+
+def test_apply_sends_limited_twists_and_stop_sends_zeros_once():
+    plant, sent, _clock = make(limits=Limits(v_max=1.0, omega_max=2.0))
+    plant.apply(0, np.array([[0.5, -0.25], [3.0, -5.0]]))
+    assert sent.twists == [(1, (0.5, -0.25), False), (2, (1.0, -2.0), False)]
+    plant.apply(1, np.array([[math.nan, 1.0], [math.inf, 0.0]]))
+    assert [t[1] for t in sent.twists[2:]] == [(0.0, 0.0), (0.0, 0.0)]
+    sent.twists.clear()
+    plant.stop("interrupted")
+    plant.stop("closed")
+    plant.apply(2, np.array([[0.5, 0.5], [0.5, 0.5]]))  # nothing moves a robot after the end
+    assert sent.twists == [(1, (0.0, 0.0), True), (2, (0.0, 0.0), True)]
+    rep = plant.report()
+    assert rep["stopped"] == "interrupted" and [r["twists"] for r in rep["per_robot"]] == [3, 3]
+
+
+def test_malformed_and_foreign_samples_are_counted_by_reason_and_never_raise():
+    plant, _sent, clock = make()
+    good = odom(1, (1.0, 1.0, 0.0), WALL0, 0)
+    assert plant.take(good._replace(attachment=None)) == "odometry_no_attachment"
+    assert plant.take(good._replace(attachment=b"\x01" * 20)) == "odometry_attachment_size"
+    assert plant.take(good._replace(attachment=struct.pack("<qqB16s", 1, WALL0, 8, GID))) == "odometry_attachment_gid_length"
+    assert plant.take(good._replace(payload=b"\x00\x01\x00\x00garbage")) is not None
+    assert plant.take(good._replace(payload=b"\0" * 5000)) == "odometry_size"
+    assert plant.take(odom(1, (math.nan, 1.0, 0.0), WALL0, 0)) == "odometry_not_finite"
+    assert plant.take(good._replace(tag="elsewhere")) == "odometry_unknown_tag"
+    assert plant.take(good._replace(tag=f"{TAG}9")) == "odometry_unknown_tag"
+    assert plant.missing() == ["odometry of robot 1", "odometry of robot 2"]
+    assert plant.take(good) is None
+    clock.mono = 100_000_000
+    assert plant.take(odom(1, (9.0, 9.0, 0.0), WALL0 + 1, clock.mono, gid=b"\xff" * 16)) == "odometry_foreign_publisher"
+    assert plant.take(odom(1, (9.0, 9.0, 0.0), WALL0 - 1, clock.mono, seq=2)) == "odometry_out_of_order"
+    clock.wall = WALL0
+    np.testing.assert_allclose(plant.poses(0)[0], [1.0, 1.0, 0.0])
+    refused = plant.report()["refused"]
+    assert sum(refused.values()) == 10 and refused["odometry_foreign_publisher"] == 1
+    # once its own publisher is silent past the deadline, another (the robot restarted) is taken
+    clock.mono = 700_000_000
+    assert plant.take(odom(1, (2.0, 2.0, 0.0), WALL0 + 700_000_000, clock.mono, gid=b"\xee" * 16)) is None
+
+
+def test_the_config_refuses_what_ros_refuses():
+    with pytest.raises(ValueError, match="no \\{i\\}"):
+        PlantConfig(namespace="robot")
+    with pytest.raises(ValueError, match="deadline"):
+        PlantConfig(deadline=0.0)
