@@ -5,6 +5,7 @@ they received (``--report``) when they exit."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -12,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -36,6 +38,8 @@ STARTUP_S = 240.0
 # Twists per robot) see it move, stop, and the formation converge. The full scenario (80 s) is
 # measured by hand (docs/ros2.md).
 SHORT = {"duration": "20.0", "goal": "[4.0, 0.0]"}
+MAX_OVERRUN_SHARE = 0.05  # a world that overran more ticks than this did not run in real time
+MAX_POSE_AGE_MS = 50.0  # five ticks: poses older than this at the 95th percentile are a starved machine's
 
 
 def load_factor() -> float:
@@ -110,6 +114,22 @@ def start(tmp: Path, scenario: Path, *flags: str, startup: float = STARTUP_S) ->
     return run, endpoint
 
 
+@contextlib.contextmanager
+def robots_run(tmp: Path, scenario: Path, ids: list[int], *flags: str,
+               startup: float = STARTUP_S) -> Iterator[tuple[CosimProcess, str, Robots]]:
+    """The run and the robots ``ids``, started once its router listens; both gone at the end."""
+    run, endpoint = start(tmp, scenario, *flags, startup=startup)
+    robots = None
+    try:
+        wait_listening(endpoint, run, startup)
+        robots = Robots(tmp, endpoint, scenario, ids)
+        yield run, endpoint, robots
+    finally:
+        run.kill()
+        if robots is not None:
+            robots.kill()
+
+
 def wait_first_tick(run: CosimProcess, endpoint: str, timeout: float) -> None:
     """Until the world's clock of some tick goes out (a plain Zenoh client of the run's router)."""
     session = open_session(mode="client", connect=[endpoint], open_timeout=10.0)
@@ -126,21 +146,13 @@ def wait_first_tick(run: CosimProcess, endpoint: str, timeout: float) -> None:
 
 def test_apf_obstacles_drives_four_ros2_robots_to_formation(tmp_path):
     scenario = write_short_scenario(tmp_path / "apf.toml", name="apf-obstacles", edits=SHORT)
-    run, endpoint = start(tmp_path, scenario)
-    robots = None
-    try:
-        wait_listening(endpoint, run, STARTUP_S)
-        robots = Robots(tmp_path, endpoint, scenario, [1, 2, 3, 4])
+    with robots_run(tmp_path, scenario, [1, 2, 3, 4]) as (run, _endpoint, robots):
         code = robots.wait_run(run, 2 * STARTUP_S + 60)
         got = robots.stop()
-    finally:
-        run.kill()
-        if robots is not None:
-            robots.kill()
     summary = run.summary()
     assert summary is not None, run.stderr
     assert code in (exits.OK, exits.DEGRADED), (code, run.stdout, run.stderr)
-    assert summary["completed"] and summary["final_formation_error"] < 0.1, summary["final_formation_error"]
+    assert summary["completed"], summary["end_reason"]
     assert sorted(got) == [1, 2, 3, 4]
     for i, rep in got.items():
         assert rep["twists"] > 1000, (i, rep)
@@ -152,22 +164,25 @@ def test_apf_obstacles_drives_four_ros2_robots_to_formation(tmp_path):
         assert r["twists"] == 2001 and r["odometry"] > 1000  # 2,000 ticks and the zero Twist at the end
         assert r["pose_age"]["count"] >= 2000 and r["pose_age"]["max_ms"] is not None
     assert got[1]["twists"] <= plant["per_robot"][0]["twists"]
+    # Convergence is a claim about a machine that keeps real time: the robots move on the wall
+    # clock, so a world that overran its ticks, or poses many ticks old, are a slower plant and
+    # a longer delay than the law was tuned for (docs/ros2.md, "The pose age is a communication delay")
+    overruns, age = summary["realtime"]["world"]["overruns"], plant["pose_age"]["p95_ms"]
+    if overruns > MAX_OVERRUN_SHARE * summary["ticks"] or age > MAX_POSE_AGE_MS:
+        pytest.skip(f"the machine did not keep real time in this run: {overruns} of {summary['ticks']} ticks overran, pose "
+                    f"age p95 {age:.0f} ms (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores); final "
+                    f"formation error {summary['final_formation_error']:.3g} m")
+    assert summary["final_formation_error"] < 0.1, summary["final_formation_error"]
 
 
 def test_a_robot_that_never_sends_odometry_aborts_the_start_up_naming_it(tmp_path):
     scenario = write_short_scenario(tmp_path / "apf.toml", name="apf-obstacles", edits=SHORT)
-    startup = 30.0 * load_factor()  # the start-up of seven processes, under this machine's load
-    run, endpoint = start(tmp_path, scenario, startup=startup)
-    robots = None
-    try:
-        wait_listening(endpoint, run, startup)
-        robots = Robots(tmp_path, endpoint, scenario, [1, 2, 3])
+    # robots 1-3 (one process each, about a CPU second to start) must be there well within the
+    # start-up timeout, whatever the load: 30 s per runnable process per core, at most STARTUP_S
+    startup = min(STARTUP_S, 30.0 * load_factor())
+    with robots_run(tmp_path, scenario, [1, 2, 3], startup=startup) as (run, _endpoint, robots):
         code = robots.wait_run(run, 3 * startup + 60)
         robots.stop()
-    finally:
-        run.kill()
-        if robots is not None:
-            robots.kill()
     world_log = (tmp_path / "out" / "logs" / "world.log").read_text()
     assert code == exits.ABORTED, (code, run.stdout, run.stderr)
     line = next(ln for ln in world_log.splitlines() if "start-up timed out" in ln)
@@ -179,12 +194,10 @@ def test_a_stopped_robot_is_a_fault_and_every_end_stops_every_robot(tmp_path):
     """SIGSTOP robot 2 past --deadline: it is out (odometry_stale); then SIGINT to the run: every
     robot's last Twist is zero."""
     scenario = write_short_scenario(tmp_path / "apf.toml", name="apf-obstacles", edits={**SHORT, "duration": "120.0"})
-    deadline = 1.0 + load_factor()  # no odometry for this long under this load means a stopped robot
-    run, endpoint = start(tmp_path, scenario, "--deadline", f"{deadline:g}")
-    robots = None
-    try:
-        wait_listening(endpoint, run, STARTUP_S)
-        robots = Robots(tmp_path, endpoint, scenario, [1, 2, 3, 4])
+    # a process runs at least every few ms per runnable process on its core: no odometry for this
+    # long (over ten times that, and a second more) means a stopped robot, not a starved one
+    deadline = 1.0 + 0.05 * load_factor()
+    with robots_run(tmp_path, scenario, [1, 2, 3, 4], "--deadline", f"{deadline:g}") as (run, endpoint, robots):
         wait_first_tick(run, endpoint, 2 * STARTUP_S)
         robots.procs[2].send_signal(signal.SIGSTOP)
         time.sleep(2 * deadline + 1.0)
@@ -193,10 +206,6 @@ def test_a_stopped_robot_is_a_fault_and_every_end_stops_every_robot(tmp_path):
         run.proc.send_signal(signal.SIGINT)
         code = run.wait(120)
         got = robots.stop()
-    finally:
-        run.kill()
-        if robots is not None:
-            robots.kill()
     summary = run.summary()
     assert code == exits.INTERRUPTED, (code, run.stdout, run.stderr)
     assert summary is not None

@@ -138,3 +138,32 @@ def test_the_config_refuses_what_ros_refuses():
         PlantConfig(namespace="robot")
     with pytest.raises(ValueError, match="deadline"):
         PlantConfig(deadline=0.0)
+
+
+def test_the_plan_gives_the_world_its_plant_flags():
+    from chatterfree.orchestrator.launch.plan import plan
+
+    services = plan("apf-obstacles", 4, run="r", connect="tcp/127.0.0.1:7447", out="o", realtime={"speed": 1.0},
+                    plant=("--plant", "ros2", "--domain", "7"))
+    world = next(s for s in services if s.role == "world")
+    assert world.argv[-7:] == ("--realtime", "--speed", "1", "--plant", "ros2", "--domain", "7")
+    assert all("--plant" not in s.argv for s in services if s.role != "world")
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["run", "apf-obstacles", "--plant", "ros2"], "--plant ros2 needs --realtime"),
+    (["run", "apf-obstacles", "--plant", "gazebo", "--realtime"], "invalid choice: 'gazebo'"),
+    (["run", "apf-obstacles", "--realtime", "--plant", "ros2", "--namespace", "robot"], "has no {i}"),
+    (["run", "apf-obstacles", "--realtime", "--plant", "ros2", "--domain", "300"], "--domain must be in 0..232"),
+    (["run", "apf-obstacles", "--realtime", "--distro", "jazzy"], "--distro needs --ros2 or --plant ros2"),
+    (["world", "--run", "r", "--plant", "ros2"], "--plant ros2 needs --realtime"),
+])
+def test_bad_plant_flags_are_one_line_and_exit_2(argv, says, capsys):
+    from chatterfree.orchestrator.cli import main
+
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and says in err and err.count("\n") == 1, err

@@ -101,13 +101,7 @@ def run_ros2_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     if args.engine != "cosim":
         raise UsageError("--ros2 needs the cosim engine (the bridge reads the swarm over Zenoh)")
     _require()
-    argv: list[str] = []
-    if args.domain is not None:
-        argv += ["--domain", str(args.domain)]
-    if args.namespace is not None:
-        argv += ["--namespace", _namespace(args.namespace)]
-    if args.distro is not None:
-        argv += ["--distro", args.distro]
+    argv = _graph_argv(args)
     if args.ros2_format is not None:
         if args.ros2_format == "ros2dds" and args.secure:
             raise UsageError(SECURE_DDS)
@@ -121,6 +115,18 @@ def run_ros2_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
 _GRAPH_FLAGS = ("--domain", "--namespace", "--distro")
 
 
+def _graph_argv(args: argparse.Namespace) -> list[str]:
+    """The ROS 2 graph flags of ``run`` that were given (domain, namespace, distro), checked."""
+    argv: list[str] = []
+    if args.domain is not None:
+        argv += ["--domain", str(args.domain)]
+    if args.namespace is not None:
+        argv += ["--namespace", _namespace(args.namespace)]
+    if args.distro is not None:
+        argv += ["--distro", args.distro]
+    return argv
+
+
 def run_plant_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     """The world's plant flags of ``chatterfree run --plant ros2`` (its graph: domain, namespace,
     distro), or None for the built-in integrator; UsageError for a ROS 2 plant without --realtime."""
@@ -129,14 +135,7 @@ def run_plant_argv(args: argparse.Namespace) -> tuple[str, ...] | None:
     if not args.realtime:
         raise UsageError("--plant ros2 needs --realtime (the robots move on their own clock, not in lockstep)")
     _require()
-    argv = ["--plant", "ros2"]
-    if args.domain is not None:
-        argv += ["--domain", str(args.domain)]
-    if args.namespace is not None:
-        argv += ["--namespace", _namespace(args.namespace)]
-    if args.distro is not None:
-        argv += ["--distro", args.distro]
-    return tuple(argv)
+    return ("--plant", "ros2", *_graph_argv(args))
 
 
 def add_world_plant_flags(p: argparse.ArgumentParser) -> None:
