@@ -828,7 +828,7 @@ def test_inputs_outside_the_run_reach_the_loop_bounded_and_without_waking_it():
 
     class Sample:
         def __init__(self, key: str, payload: bytes) -> None:
-            self.key_expr, self.source_info = key, None
+            self.key_expr, self.source_info, self.attachment = key, None, None
             self.payload = type("P", (), {"to_bytes": lambda _s: payload})()
 
     class Session:

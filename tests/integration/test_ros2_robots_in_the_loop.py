@@ -161,8 +161,10 @@ def test_apf_obstacles_drives_four_ros2_robots_to_formation(tmp_path):
     plant = summary["plant"]
     assert plant["kind"] == "ros2" and plant["stopped"] == "completed"
     for r in plant["per_robot"]:
-        assert r["twists"] == 2001 and r["odometry"] > 1000  # 2,000 ticks and the zero Twist at the end
-        assert r["pose_age"]["count"] >= 2000 and r["pose_age"]["max_ms"] is not None
+        assert r["twists"] == 2001  # 2,000 ticks and the zero Twist at the end
+        assert 0 < r["odometry"] <= got[r["robot"]]["odometry"]  # taken: at most what the robot published
+        age = r["pose_age"]
+        assert age["count"] == 2001 and 0 <= age["median_ms"] <= age["p95_ms"] <= age["max_ms"]  # every tick's and the final
     assert got[1]["twists"] <= plant["per_robot"][0]["twists"]
     # Convergence is a claim about a machine that keeps real time: the robots move on the wall
     # clock, so a world that overran its ticks, or poses many ticks old, are a slower plant and
@@ -177,9 +179,10 @@ def test_apf_obstacles_drives_four_ros2_robots_to_formation(tmp_path):
 
 def test_a_robot_that_never_sends_odometry_aborts_the_start_up_naming_it(tmp_path):
     scenario = write_short_scenario(tmp_path / "apf.toml", name="apf-obstacles", edits=SHORT)
-    # robots 1-3 (one process each, about a CPU second to start) must be there well within the
-    # start-up timeout, whatever the load: 30 s per runnable process per core, at most STARTUP_S
-    startup = min(STARTUP_S, 30.0 * load_factor())
+    # robots 1-3 (one process each, one or two CPU seconds to start) must be there well within
+    # the start-up timeout, whatever the load: 10 s per runnable process per core (at least 30 s,
+    # at most STARTUP_S)
+    startup = min(STARTUP_S, max(30.0, 10.0 * load_factor()))
     with robots_run(tmp_path, scenario, [1, 2, 3], startup=startup) as (run, _endpoint, robots):
         code = robots.wait_run(run, 3 * startup + 60)
         robots.stop()
