@@ -167,3 +167,39 @@ def test_bad_plant_flags_are_one_line_and_exit_2(argv, says, capsys):
         code = exc.code
     err = capsys.readouterr().err
     assert code == 2 and says in err and err.count("\n") == 1, err
+
+
+def test_a_real_time_world_on_the_ros2_plant_starts_on_odometry_and_stops_every_robot():
+    """The world's side of the seam with this plant: tick 0 waits for every robot's odometry, the
+    clock carries the odometry's poses, a SIGTERM (the role's stop) sends every robot a zero Twist."""
+    from test_realtime import RUN, ref, short, token
+
+    from chatterfree.transport import wire
+    from chatterfree.world.lockstep import WorldConfig
+    from chatterfree.world.realtime import RealtimeConfig, realtime_world
+    from support.roles import Clock as WorldClock
+    from support.roles import Outbox
+
+    sc = short()
+    clock, sent = Clock(), Sent()
+    plant = Ros2Plant(PlantConfig(), sc.n, sc.limits, sent, [f"0/robot{i}/odom/T/H" for i in range(1, sc.n + 1)],
+                      now_ns=lambda: clock.mono, wall_ns=lambda: clock.wall)
+    out = Outbox()
+    w = realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=WorldClock(50.0), realtime=RealtimeConfig(), plant=plant)
+    assert {s.tag for s in plant.subscriptions()} <= {s.tag for s in w.subscriptions()}
+    w.handle(token("leader", 0, "b0"))
+    for i in range(1, sc.n + 1):
+        w.handle(token("follower", i, f"d{i}"))
+    w.handle(ref(sc, 0))
+    for i in range(1, sc.n):
+        w.handle(odom(i, (float(i), 0.0, 0.0), WALL0, 0))
+    assert not out.of(wire.Clock), "tick 0 waits for the last robot's odometry"
+    w.handle(odom(sc.n, (9.0, 9.0, 1.0), WALL0, 0)._replace(attachment=None))
+    assert not out.of(wire.Clock) and w.rejected.as_dict() == {"odometry_no_attachment": 1}
+    w.handle(odom(sc.n, (9.0, 9.0, 1.0), WALL0, 0))
+    (c0,) = out.of(wire.Clock)
+    assert c0.poses == ((1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (3.0, 0.0, 0.0), (9.0, 9.0, 1.0))
+    w.stop()
+    assert sent.twists == [(i, (0.0, 0.0), True) for i in range(1, sc.n + 1)]
+    report = out.of(wire.Report)[-1]
+    assert report.extra["plant"]["stopped"] == "interrupted"
