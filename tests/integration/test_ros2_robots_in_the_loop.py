@@ -35,8 +35,9 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "ros2_unicycle.py"
 STARTUP_S = 240.0
 # apf-obstacles with the leader's goal at x = 4 m instead of 24 m: the same robots, limits, law
 # and 0.5 m/s leader, which covers the 4 m in 8 s at full speed (slowing at its goal), so 20 s
-# (2,000 ticks, so 2,000 Twists per robot) see it move, stop, and the formation converge. The
-# full scenario (80 s) is measured by hand (docs/ros2.md).
+# (2,000 ticks, so 2,000 Twists per robot) see it move, stop, and the formation converge: in
+# process, its final error is 4.5e-5 m, and 0.010, 0.025, 0.043 m with a delay of 1, 2, 3 ticks
+# (`chatterfree delays` on this file). The full scenario (80 s) is measured by hand (docs/ros2.md).
 SHORT = {"duration": "20.0", "goal": "[4.0, 0.0]"}
 MAX_OVERRUN_SHARE = 0.05  # a world that overran more ticks than this did not run in real time
 MAX_POSE_AGE_MS = 50.0  # five ticks: poses older than this at the 95th percentile are a starved machine's
