@@ -6,6 +6,7 @@ import json
 import socket
 import time
 
+import psutil
 import pytest
 
 from chatterfree.consensus.scenario import builtin_names
@@ -47,8 +48,8 @@ def test_one_os_process_per_robot_and_no_leftovers(tmp_path):
         assert len(pids) == 4 and proc.pid not in pids
         ids = sorted(int(p.cmdline()[p.cmdline().index("--id") + 1]) for p in followers)
         assert ids == [1, 2, 3, 4]
-        for p in followers:
-            assert p.ppid() == proc.pid  # children of this run's orchestrator
+        for p in followers:  # children of this run's orchestrator, or of its fork server
+            assert p.ppid() == proc.pid or psutil.Process(p.ppid()).ppid() == proc.pid
         # and their controls cross Zenoh: an outside session sees them on control/<i>
         bus = Link(open_session(mode="client", connect=[endpoint]), run_id)
         try:
@@ -89,7 +90,7 @@ def test_summarize_equals_live_summary(tmp_path):
         r = run_cli(["summarize", str(out / "run.mcap")])
         assert r.returncode == 0, r.stderr
         again = json.loads(r.stdout)
-        wall = {"wall_s", "ticks_per_s", "processes", "run_id", "endpoint", "orchestrator_wall_s"}
+        wall = {"wall_s", "ticks_per_s", "processes", "run_id", "endpoint", "orchestrator_wall_s", "launcher"}
         assert {k: v for k, v in live.items() if k not in wall} == {k: v for k, v in again.items() if k not in wall}
         for png in ("formation.png", "inputs.png", "error.png"):
             assert (out / png).stat().st_size > 10_000

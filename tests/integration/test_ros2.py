@@ -260,9 +260,9 @@ def test_a_secure_run_lets_the_bridge_publish_ros2_keys_and_nothing_of_the_run(t
     """With --secure credentials, the router's rules let the ros2 identity use the ROS 2 keys (a ROS 2
     system joins with the same credentials) and drop whatever it puts on the run's keys."""
     from chatterfree.orchestrator.launch.plan import plan
+    from chatterfree.orchestrator.launch.swarm import Swarm
     from chatterfree.transport import keys
     from chatterfree.transport.session import SecureIdentity
-    from chatterfree.orchestrator.launch.swarm import Swarm
     from support.secure import client, credentials, tls_endpoint
 
     scenario = write_short_scenario(tmp_path / "paper.toml", duration=2.0)

@@ -120,6 +120,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--secure", action="store_true",
                    help="cosim: fresh credentials for this run (in OUT/credentials): mutual TLS and access control")
     p.add_argument("--insecure", action="store_true", help="cosim: allow a --listen beyond loopback without TLS (warns)")
+    p.add_argument("--spawn", action="store_true",
+                   help="cosim: spawn each process afresh instead of forking it from a fork server that imported the modules once")
     _add_realtime(p)
     from .view.cliargs import add_run_view_flags, add_view_options, add_view_parser
 
@@ -416,7 +418,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return run_inproc_cli(sc, out, figures=not args.no_figures, quiet=args.quiet, engine=args.engine)
     from .launch.local import run_local
     from .launch.plan import startup_timeout_for
-    from .progress import TickProgress
+    from .progress import TickProgress, command_started
 
     show = not args.quiet and sys.stdout.isatty()
     startup = args.startup_timeout if args.startup_timeout is not None else startup_timeout_for(sc.n)
@@ -424,7 +426,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
                                   mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
-                                  secure=args.secure, insecure=args.insecure, realtime=realtime,
+                                  secure=args.secure, insecure=args.insecure, realtime=realtime, started_at=command_started(),
+                                  fork=not args.spawn,
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)
     return code

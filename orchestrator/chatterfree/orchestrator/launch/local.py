@@ -91,11 +91,13 @@ def child_env(sc: Scenario) -> dict[str, str] | None:
 
 
 def _connect_to_world(swarm: Swarm, endpoint: str, zenoh_config: str | None, timeout: float,
-                      secure: SecureIdentity | None = None) -> Any:
+                      secure: SecureIdentity | None = None, report: StartupReport | None = None) -> Any:
     """The orchestrator's client session to the world's router, retried until ``timeout``."""
     deadline = time.monotonic() + timeout
     world = swarm.get("world")
     while True:
+        if report is not None:
+            report.tell(time.monotonic())
         try:
             return open_session(mode="client", connect=[endpoint], config_file=zenoh_config, open_timeout=1.0, secure=secure)
         except TransportError as exc:
@@ -114,13 +116,17 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
               zenoh_config: str | None, figures: bool, mcap: bool, progress: Callable[[int], None] | None = None,
               settings: dict[str, object] | None = None, viewer: tuple[str, ...] | None = None, secure: bool = False,
               insecure: bool = False, realtime: dict[str, float | int] | None = None, say: Callable[[str], None] | None = None,
-              logs: str = "logs", ros2: tuple[str, ...] | None = None) -> tuple[int, dict[str, Any]]:
+              logs: str = "logs", ros2: tuple[str, ...] | None = None,
+              started_at: float | None = None, fork: bool = True) -> tuple[int, dict[str, Any]]:
     """Run ``sc`` as a co-simulation of local processes; returns (exit code, summary). ``viewer``: the
     flags of a live viewer child (``chatterfree view``), or None for none; ``secure``: fresh
     credentials for this run, mutual TLS and access control; ``realtime``: the world's
     real-time settings (``{"speed": X[, "max_missed": N]}``), or None for lockstep; ``say``: where
     start-up progress goes; ``logs``: the subdirectory of ``out`` for the processes' logs; ``ros2``: the
-    flags of a ROS 2 bridge child (``chatterfree ros2``), or None for none."""
+    flags of a ROS 2 bridge child (``chatterfree ros2``), or None for none; ``started_at``: when the
+    command started (:func:`time.monotonic`), from which the start-up lines count (default: now);
+    ``fork``: fork the role processes from a fork server (:mod:`.forkserver`) where the platform
+    can, rather than spawn each (``--spawn`` says False)."""
     run_id = run_id if run_id is not None else f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
     try:
         keys.validate_run_id(run_id)
@@ -153,16 +159,20 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
         services = plan(sc.origin, sc.n, run=run_id, connect=endpoint, out=str(out), router="world", listen=listen,
                         startup_timeout=startup_timeout, deadline=deadline, zenoh_config=zenoh_config, figures=figures, mcap=mcap,
                         viewer=viewer, secure=str(creds) if creds else None, insecure=insecure, realtime=realtime, ros2=ros2)
-        swarm = Swarm(out / logs, env=child_env(sc))
+        report = StartupReport(services, say, time.monotonic() if started_at is None else started_at)
+        swarm = Swarm(out / logs, env=child_env(sc), fork=fork, say=say)
         # the world first: it is the run's router, and every other child's start-up window
         # (--startup-timeout) then begins with the router up, however slowly the world started
-        swarm.start([s for s in services if s.role == "world"])
+        report.spawning(len(services))
+        swarm.start([s for s in services if s.role == "world"], each=report.spawned_one)
+        report.waiting_for_router(endpoint)
         orchestrator = SecureIdentity.from_dir(creds / "orchestrator") if creds else None
-        link = Link(_connect_to_world(swarm, endpoint, zenoh_config, startup_timeout, orchestrator), run_id)
-        swarm.start([s for s in services if s.role != "world"])
+        link = Link(_connect_to_world(swarm, endpoint, zenoh_config, startup_timeout, orchestrator, report), run_id)
+        report.spawning(len(services))
+        swarm.start([s for s in services if s.role != "world"], each=report.spawned_one)
+        report.waiting_for_tokens()
         link.serve(keys.scenario(run_id), lambda: config)
-        watch = RunWatch(WatchConfig(run_id), swarm, StartupReport(services, say, time.monotonic()), link, wire.NO_CTX,
-                         progress=progress)
+        watch = RunWatch(WatchConfig(run_id), swarm, report, link, wire.NO_CTX, progress=progress)
         declare(link, watch.subscriptions())
         run(watch, link.recv, link.drain, link.take_all, lambda: interrupted)
         swarm.terminate()
@@ -188,7 +198,8 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
     world_rc = next(p["exit_code"] for p in procs if p["role"] == "world")
     if world_rc is not None and world_rc < 0 and not interrupted:
         summary["end_reason"] = "world_lost"  # killed: it was the router, so only we can tell
-    summary.update({"run_id": run_id, "endpoint": listen, "processes": procs, "orchestrator_wall_s": wall})
+    summary.update({"run_id": run_id, "endpoint": listen, "processes": procs, "orchestrator_wall_s": wall,
+                    "launcher": swarm.launcher})
     if creds is not None:
         summary["security"] = {"mode": "mtls+acl", "credentials": str(creds.resolve())}
     try:

@@ -49,8 +49,11 @@ class WatchConfig:
 
 
 class StartupReport:
-    """Tells the user, after a second of silence and then every few seconds, how many of the
-    run's processes are up and which ones it still waits for, until the first tick."""
+    """Tells the user, after a second of silence and then every few seconds, what the run's
+    start-up waits for, until the first tick: the launcher spawning the processes, the world's
+    router, the processes' liveliness tokens (how many are up, which are missing), or the
+    leader's first reference. ``t0`` is when the command started (:func:`..progress.command_started`),
+    so every figure counts from the command, the interpreter's and the spawning's time included."""
 
     def __init__(self, services: list[Service], say: Callable[[str], None] | None, t0: float,
                  now: Callable[[], float] = time.monotonic) -> None:
@@ -58,6 +61,23 @@ class StartupReport:
         self.up: set[tuple[str, int]] = set()
         self.say, self.t0, self.next, self.now = say, t0, t0 + 1.0, now
         self.running = False
+        self.stage = "tokens"  # or "spawning" (with spawned/to_spawn) or "router" (with router)
+        self.spawned = self.to_spawn = 0
+        self.router = ""
+
+    def spawning(self, total: int) -> None:
+        """The launcher (again) starts processes, ``total`` of them in all."""
+        self.stage, self.to_spawn = "spawning", total
+
+    def spawned_one(self) -> None:
+        self.spawned += 1
+        self.tell(self.now())
+
+    def waiting_for_router(self, endpoint: str) -> None:
+        self.stage, self.router = "router", endpoint
+
+    def waiting_for_tokens(self) -> None:
+        self.stage = "tokens"
 
     def token(self, run: str, key: str, present: bool) -> None:
         parsed = keys.parse_alive(run, key)
@@ -73,10 +93,16 @@ class StartupReport:
         if self.running or self.say is None or now < self.next:
             return
         self.next = now + 3.0
+        ready = f"starting: {len(self.expected & self.up)}/{len(self.expected)} processes ready after {now - self.t0:.1f} s"
+        if self.stage == "spawning":
+            self.say(f"{ready}; spawning them ({self.spawned}/{self.to_spawn} started)")
+            return
+        if self.stage == "router":
+            self.say(f"{ready}; waiting for the world's router on {self.router}")
+            return
         missing = sorted(f"{r}/{i}" for r, i in self.expected - self.up)
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
-        self.say(f"starting: {len(self.expected & self.up)}/{len(self.expected)} processes ready after {now - self.t0:.1f} s"
-                 + (f"; waiting for {shown}" if missing else "; waiting for the leader's first reference"))
+        self.say(ready + (f"; waiting for {shown}" if missing else "; waiting for the leader's first reference"))
 
 
 def tick_of(payload: bytes) -> int:
