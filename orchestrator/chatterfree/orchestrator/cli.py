@@ -35,7 +35,7 @@ def _add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (TLS, mTLS, user/password); our keys apply on top")
     p.add_argument("--startup-timeout", type=positive_float("--startup-timeout"), default=30.0,
                    help="seconds to wait for the run config and the other processes (default 30)")
-    from .launch.security import add_security_flags
+    from .secureflags import add_security_flags
 
     add_security_flags(p, "DIR/<cn> of this role")
 
@@ -116,7 +116,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE", help="cosim: Zenoh JSON5 config passed to every process")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--max-robots", type=int, default=None, metavar="N",
-                   help="cosim: the largest swarm to start (default: what the free memory holds, about 60 MB per process)")
+                   help="cosim: the largest swarm to start (default: what the free memory holds, about 25 MB per forked process, 60 MB spawned)")
     p.add_argument("--secure", action="store_true",
                    help="cosim: fresh credentials for this run (in OUT/credentials): mutual TLS and access control")
     p.add_argument("--insecure", action="store_true", help="cosim: allow a --listen beyond loopback without TLS (warns)")
@@ -330,7 +330,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 def role_config(args: argparse.Namespace) -> Any:
     from chatterfree.runtime.process import Connection, RoleConfig
 
-    from .launch.security import role_identity
+    from .secureflags import role_identity
 
     conn = Connection(run=args.run, connect=tuple(args.connect), listen=tuple(args.listen), zenoh_config=args.zenoh_config,
                       secure=role_identity(args.command, args))
@@ -401,9 +401,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if realtime is not None and args.engine != "cosim":
         raise UsageError(f"--realtime runs the co-simulation; the {args.engine} engine has no wall clock")
     if args.engine == "cosim":
+        from .launch.forkserver import available
         from .launch.local import check_capacity
 
-        check_capacity(sc.n, max_robots=args.max_robots)
+        check_capacity(sc.n, max_robots=args.max_robots, forked=available() and not args.spawn)
     if args.engine == "vectorized":
         from chatterfree.consensus.vectorized import VectorizedUnsupported, check_supported
 

@@ -8,7 +8,7 @@
   :func:`add_ratios`, every rate against it and against the RTT (:mod:`.benchrtt`);
 * :func:`measure_startup`: ``chatterfree run paper`` from the command to its exit, and what
   one role process costs to start (:func:`~.benchprobes.measure_role_imports`);
-* :func:`measure_big`: ring runs of N = 128 and 256; :func:`measure_inproc`: the in-process engines.
+* :func:`measure_big`: ring runs of N = 128, 256 and 512 (128 also spawned); :func:`measure_inproc`: the in-process engines.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from pathlib import Path
 from .benchprobes import CpuSampler, measure_role_imports
 from .benchrtt import _client_bus
 
-BIG_N = (128, 256)
+BIG_N = (128, 256, 512)
+BIG_SPAWNED_N = (128,)  # the big runs also made without the fork server (``--spawn``), for the start-up table
 BIG_DURATION = 1.0
 
 
@@ -73,10 +74,12 @@ def ring_scenario(n: int, duration: float, **kw):
 
 # ------------------------------------------------------------------------------ (c) co-sim
 def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, startup_timeout: float | None = None,
-                   toml_text: str | None = None, name: str | None = None) -> dict:
-    """One ``chatterfree run`` of the ring scenario (or of ``toml_text``) as a subprocess; returns
-    its measurements: rates and CPU (see the module docstring), peak memory, and the start-up
-    split seen from a Zenoh client of this process (see :func:`startup_split`)."""
+                   toml_text: str | None = None, name: str | None = None, spawn: bool = False) -> dict:
+    """One ``chatterfree run`` of the ring scenario (or of ``toml_text``) as a subprocess (with
+    ``--spawn`` when ``spawn``: no fork server); returns its measurements: rates and CPU (see the
+    module docstring), peak memory (the sum, and each role process's PSS and USS), the bytes the
+    world (the router) received and sent per tick on its TCP connections, and the start-up split seen from a Zenoh client
+    of this process (see :func:`startup_split`)."""
     from chatterfree.orchestrator.launch.harness import CosimProcess
     from chatterfree.orchestrator.launch.plan import startup_timeout_for
     from chatterfree.transport import keys
@@ -88,12 +91,13 @@ def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, star
     toml.write_text(toml_text if toml_text is not None else ring_scenario_toml(n, duration))
     out = workdir / run_id
     ep = free_tcp_endpoint()
-    flags = ["--quiet", "--no-figures", "--startup-timeout", repr(startup_timeout), *([] if record else ["--no-record"])]
+    flags = ["--quiet", "--no-figures", "--startup-timeout", repr(startup_timeout), *([] if record else ["--no-record"]),
+             *(["--spawn"] if spawn else [])]
     load_before = os.getloadavg()[0]
     t_launch_boot = time.clock_gettime(time.CLOCK_BOOTTIME)
     t_launch = time.monotonic()
     proc = CosimProcess(toml, out, *flags, run_id=run_id, listen=ep)
-    sampler = CpuSampler(proc.pid, period=0.05 if n <= 16 else 0.1)
+    sampler = CpuSampler(proc.pid, period=0.05 if n <= 16 else 0.1, router_port=int(ep.rsplit(":", 1)[1]))
     sampler.start()
     items: list = []
     bus = None
@@ -134,7 +138,8 @@ def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, star
                  "missed_controls": (summary.get("missed_controls") or {}).get("count"),
                  "orchestrator_wall_s": summary.get("orchestrator_wall_s"), "launch_to_exit_s": t_exit - t_launch,
                  "peak_rss_mb": sampler.peak_rss_bytes / 2**20, "peak_pss_mb": sampler.peak_pss_bytes / 2**20,
-                 "peak_processes": sampler.peak_processes}
+                 "peak_processes": sampler.peak_processes, "launcher": summary.get("launcher")}
+    res.update(_memory_per_role(sampler))
     if res["ticks_per_s"] and res["wall_s"]:
         res["ticks"] = int(round(res["ticks_per_s"] * res["wall_s"]))
     res["startup"] = startup_split(t_launch, t_router, items, t_done[0] if t_done else None, res["wall_s"], t_exit)
@@ -160,7 +165,25 @@ def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, star
             if role in cpu:
                 res[f"cpu_us_per_tick_{role}"] = cpu[role] / ticks * 1e6
         res["cpu_total_share"] = sum(cpu.values()) / res["wall_s"]  # cores busy during the run
+        traffic = sampler.traffic_between(t0, t1)
+        if traffic is not None:
+            res["router_read_bytes_per_tick"], res["router_written_bytes_per_tick"] = traffic[0] / ticks, traffic[1] / ticks
     return res
+
+
+def _memory_per_role(sampler: CpuSampler) -> dict:
+    """The median follower's peak PSS and USS in MB, and the world's, leader's and recorder's."""
+    out: dict = {}
+    by_role: dict[str, list[tuple[int, int]]] = {}
+    for pid, mem in sampler.memory.items():
+        role = sampler.roles.get(pid, "")
+        by_role.setdefault("follower" if role.startswith("follower") else role, []).append(mem)
+    for role in ("follower", "world", "leader", "record"):
+        mems = by_role.get(role)
+        out[f"pss_mb_{role}"] = None if not mems else statistics.median(m[0] for m in mems) / 2**20
+        out[f"uss_mb_{role}"] = None if not mems else statistics.median(m[1] for m in mems) / 2**20
+    out["followers_measured"] = len(by_role.get("follower", []))
+    return out
 
 
 def startup_split(t_launch: float, t_router: float | None, items: list, t_done: float | None, wall_s: float | None,
@@ -221,12 +244,15 @@ def _combine(n: int, record: bool, runs: list[dict]) -> dict:
     ok = [r for r in runs if r["completed"]] or runs
     row = {"n": n, "record": record, "repeats": len(runs), "completed": sum(r["completed"] for r in runs)}
     for key in ("ticks_per_s", "cpu_us_per_agent_tick", "cpu_us_per_tick_world", "cpu_us_per_tick_record",
-                "cpu_us_per_tick_leader", "cpu_total_share", "launch_to_exit_s", "peak_rss_mb", "peak_pss_mb"):
+                "cpu_us_per_tick_leader", "cpu_total_share", "launch_to_exit_s", "peak_rss_mb", "peak_pss_mb",
+                *(f"{kind}_mb_{role}" for kind in ("pss", "uss") for role in ("follower", "world", "leader", "record")),
+                "router_read_bytes_per_tick", "router_written_bytes_per_tick"):
         row[key] = _med(ok, key)
     row["startup"] = {key: _med([r["startup"] for r in ok], key)
                       for key in ("spawn_first", "spawn_last", "router_up", "tokens_first", "tokens_last", "handshake", "first_tick",
                                   "shutdown", "exit")}
     row["ticks_per_s_all"] = [r.get("ticks_per_s") for r in runs]
+    row["launcher"] = next((r["launcher"] for r in runs if r.get("launcher")), None)
     row["missed_controls"] = sum(r.get("missed_controls") or 0 for r in runs)
     row["loadavg_1min"] = [(r["loadavg_1min_before"], r["loadavg_1min_after"]) for r in runs]
     return row
@@ -281,7 +307,8 @@ def paper_toml(duration: float | None) -> str:
 
 def measure_startup(repeats: int, duration: float | None, workdir: Path) -> dict:
     """``chatterfree run paper`` (recording on, figures off) from the command to its exit, split
-    as :func:`startup_split` says; ``duration`` None is the paper's own 60 s."""
+    as :func:`startup_split` says, ``repeats`` times, and once more with ``--spawn`` (``spawned``);
+    ``duration`` None is the paper's own 60 s."""
     from chatterfree.consensus.scenario import load_scenario
 
     n = load_scenario(PAPER).n
@@ -293,6 +320,9 @@ def measure_startup(repeats: int, duration: float | None, workdir: Path) -> dict
             f"(router {_fmt(st['router_up'], '.2f')}, last token {_fmt(st['tokens_last'], '.2f')}, shutdown {_fmt(st.get('shutdown'), '.2f')})")
         runs.append(res)
     out = _combine(n, True, runs)
+    spawned = run_cosim_once(n, duration or 60.0, record=True, workdir=workdir, toml_text=paper_toml(duration), name=PAPER, spawn=True)
+    log(f"start-up paper --spawn: first tick at {_fmt(spawned['startup']['first_tick'], '.2f')} s, exit at {spawned['startup']['exit']:.2f} s")
+    out["spawned"] = _combine(n, True, [spawned])
     out["scenario"] = PAPER
     out["duration_s"] = duration or 60.0
     out["roles"] = measure_role_imports(1 if repeats == 1 else 3)
@@ -300,15 +330,18 @@ def measure_startup(repeats: int, duration: float | None, workdir: Path) -> dict
 
 
 # ------------------------------------------------------------------------------ (e) big swarms
-def measure_big(ns, workdir: Path) -> list[dict]:
-    """Ring runs of ``BIG_DURATION`` s with recording, one each: start-up, peak memory, rate, missed controls."""
+def measure_big(ns, workdir: Path, spawned_ns=BIG_SPAWNED_N) -> list[dict]:
+    """Ring runs of ``BIG_DURATION`` s with recording, one each, forked from the fork server, and
+    for ``spawned_ns`` spawned too (``--spawn``): start-up, memory, rate, missed controls, bytes per tick."""
     rows = []
-    for n in ns:
-        res = run_cosim_once(n, BIG_DURATION, record=True, workdir=workdir)
+    for n, spawn in [(n, False) for n in ns] + [(n, True) for n in spawned_ns if n in ns]:
+        res = run_cosim_once(n, BIG_DURATION, record=True, workdir=workdir, spawn=spawn)
         st = res["startup"]
-        log(f"big N={n}: {res.get('ticks_per_s') or 0:.0f} ticks/s, missed {res.get('missed_controls')}, first tick at "
-            f"{_fmt(st['first_tick'], '.1f')} s, exit at {st['exit']:.1f} s, peak RSS {res['peak_rss_mb']:.0f} MB "
-            f"(PSS {res['peak_pss_mb']:.0f} MB) over {res['peak_processes']} processes"
+        log(f"big N={n} ({res.get('launcher')}): {res.get('ticks_per_s') or 0:.0f} ticks/s, missed {res.get('missed_controls')}, "
+            f"first tick at {_fmt(st['first_tick'], '.1f')} s, exit at {st['exit']:.1f} s, peak RSS {res['peak_rss_mb']:.0f} MB "
+            f"(PSS {res['peak_pss_mb']:.0f} MB) over {res['peak_processes']} processes, follower PSS "
+            f"{_fmt(res.get('pss_mb_follower'), '.1f')} MB USS {_fmt(res.get('uss_mb_follower'), '.1f')} MB, "
+            f"load {res['loadavg_1min_before']:.1f}-{res['loadavg_1min_after']:.1f}"
             + ("" if res["completed"] else f" (NOT completed, exit {res['exit_code']}: {res.get('stderr_tail', '')[-200:]})"))
         row = _combine(n, True, [res])
         row["duration_s"] = BIG_DURATION

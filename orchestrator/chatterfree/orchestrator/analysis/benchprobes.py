@@ -9,6 +9,7 @@ run`` (``/proc/PID/schedstat``), the sums of their RSS and PSS, and when each st
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -19,9 +20,9 @@ import time
 class CpuSampler(threading.Thread):
     """Samples user+system CPU of every descendant role process of ``root_pid`` from /proc."""
 
-    def __init__(self, root_pid: int, period: float) -> None:
+    def __init__(self, root_pid: int, period: float, router_port: int | None = None) -> None:
         super().__init__(daemon=True)
-        self.root_pid = root_pid
+        self.root_pid, self.router_port = root_pid, router_port
         self.period = period
         self.series: dict[int, list[tuple[float, float]]] = {}
         self.roles: dict[int, str] = {}
@@ -30,6 +31,8 @@ class CpuSampler(threading.Thread):
         self.peak_pss_bytes = 0  # the same with shared pages divided among their sharers (/proc/PID/smaps_rollup)
         self.peak_processes = 0
         self.created: dict[int, float] = {}  # pid -> its start, s since boot (CLOCK_BOOTTIME)
+        self.memory: dict[int, tuple[int, int]] = {}  # role pid -> its largest (PSS, USS) in bytes
+        self.traffic: list[tuple[float, float, float]] = []  # (t, bytes received, bytes sent) on the router's port
 
     def run(self) -> None:
         import psutil
@@ -42,8 +45,14 @@ class CpuSampler(threading.Thread):
         everyone: list[int] = [self.root_pid]
         last_scan = 0.0
         last_pss = 0.0
+        last_traffic = 0.0
         while not self.halt.is_set():
             now = time.monotonic()
+            if self.router_port is not None and now - last_traffic > 0.2:
+                last_traffic = now
+                counted = _router_traffic(self.router_port)
+                if counted is not None:
+                    self.traffic.append((time.monotonic(), *counted))
             if now - last_scan > 0.5:
                 last_scan = now
                 try:
@@ -68,7 +77,12 @@ class CpuSampler(threading.Thread):
                 self.peak_processes = max(self.peak_processes, sum(1 for r in rss if r))
                 if now - last_pss > 2.0:  # smaps_rollup walks every mapping: sampled less often
                     last_pss = now
-                    self.peak_pss_bytes = max(self.peak_pss_bytes, sum(_pss_bytes(pid) or 0 for pid in everyone))
+                    mem = {pid: _pss_uss_bytes(pid) for pid in everyone}
+                    self.peak_pss_bytes = max(self.peak_pss_bytes, sum(m[0] for m in mem.values() if m))
+                    for pid, m in mem.items():
+                        if m is not None and pid in procs:
+                            old = self.memory.get(pid, (0, 0))
+                            self.memory[pid] = (max(old[0], m[0]), max(old[1], m[1]))
             for pid in list(procs):
                 cpu = _cpu_seconds(pid)
                 if cpu is None:
@@ -76,6 +90,17 @@ class CpuSampler(threading.Thread):
                     continue
                 self.series.setdefault(pid, []).append((time.monotonic(), cpu))
             self.halt.wait(self.period)
+
+    def traffic_between(self, t0: float, t1: float) -> tuple[float, float] | None:
+        """Bytes the router received and sent on its TCP connections between ``t0`` and ``t1``
+        (from the samples inside the window, 0.2 s apart, scaled to its length), or None without two
+        samples in the window."""
+        inside = [x for x in self.traffic if t0 <= x[0] <= t1]
+        if len(inside) < 2:
+            return None
+        (ta, ra, sa), (tb, rb, sb) = inside[0], inside[-1]
+        scale = (t1 - t0) / (tb - ta) if tb > ta else 0.0
+        return (rb - ra) * scale, (sb - sa) * scale
 
     def cpu_between(self, pid: int, t0: float, t1: float) -> float | None:
         s = self.series.get(pid)
@@ -112,16 +137,34 @@ def _rss_bytes(pid: int) -> int | None:
         return None
 
 
-def _pss_bytes(pid: int) -> int | None:
-    """Proportional set size of ``pid`` (shared pages split among their sharers), or None."""
+def _pss_uss_bytes(pid: int) -> tuple[int, int] | None:
+    """Proportional set size of ``pid`` (shared pages split among their sharers) and its unique
+    set size (the pages no other process maps: private clean + private dirty), or None."""
+    fields: dict[str, int] = {}
     try:
         with open(f"/proc/{pid}/smaps_rollup") as f:
             for line in f:
-                if line.startswith("Pss:"):
-                    return int(line.split()[1]) * 1024
+                name, _, rest = line.partition(":")
+                if name in ("Pss", "Private_Clean", "Private_Dirty"):
+                    fields[name] = int(rest.split()[0]) * 1024
     except (OSError, ValueError, IndexError):
-        pass
-    return None
+        return None
+    if "Pss" not in fields:
+        return None
+    return fields["Pss"], fields.get("Private_Clean", 0) + fields.get("Private_Dirty", 0)
+
+
+def _router_traffic(port: int) -> tuple[float, float] | None:
+    """Bytes received and acknowledged-sent over every established TCP connection of local port
+    ``port`` (the router's side, from the kernel's tcp_info, via ``ss -ti``), or None."""
+    try:
+        out = subprocess.run(["ss", "-tinH", "state", "established", f"( sport = :{port} )"], capture_output=True, text=True,
+                             timeout=5.0).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    received = sum(int(x) for x in re.findall(r"\bbytes_received:(\d+)", out))
+    sent = sum(int(x) for x in re.findall(r"\bbytes_acked:(\d+)", out))
+    return float(received), float(sent)
 
 
 def _started_boottime(pid: int) -> float | None:
@@ -193,7 +236,23 @@ def measure_role_imports(repeats: int) -> dict:
                     best = run
             out[role] = best
     out["python_c_pass"] = {"cpu_s": min(_child_cpu([sys.executable, "-c", "pass"], timeout=30.0)[0] for _ in range(repeats))}
+    out["bare_import"] = measure_bare_import(repeats)
     return out
+
+
+BARE_IMPORT = "import numpy, zenoh, chatterfree.agents.follower"
+
+
+def measure_bare_import(repeats: int) -> dict:
+    """One bare process importing numpy, zenoh and the follower module (``python -c
+    BARE_IMPORT``): wall and CPU seconds, the least of ``repeats``; what start-up is compared with."""
+    runs = []
+    for _ in range(repeats):
+        t0 = time.monotonic()
+        cpu, _err = _child_cpu([sys.executable, "-c", BARE_IMPORT], timeout=60.0)
+        runs.append((time.monotonic() - t0, cpu))
+    return {"command": f"python -c {BARE_IMPORT!r}", "wall_s": min(w for w, _ in runs), "cpu_s": min(c for _, c in runs),
+            "loadavg_1min": os.getloadavg()[0]}
 
 
 def _child_cpu(argv: list[str], timeout: float) -> tuple[float, str]:

@@ -106,25 +106,55 @@ def markdown(res: dict) -> str:
         for role, r in st["roles"].items():
             if role == "python_c_pass":
                 lines.append(f"| `python -c pass` | {r['cpu_s']:.3f} | – | |")
+            elif role == "bare_import":
+                lines.append(f"| `{r['command']}` | {r['cpu_s']:.3f} | – | wall {r['wall_s']:.3f} s |")
             else:
                 heavy = ", ".join(f"{name} {t:.3f}" for name, t in r["heaviest"][:3])
                 lines.append(f"| {role} | {r['cpu_s']:.3f} | {r['modules']} | {heavy} |")
     if res.get("big"):
         lines += ["", f"Big swarms (ring, {BIG_DURATION:g} s simulated, recording, one run each; memory is the peak sum over "
                       "the orchestrator and all its processes; PSS splits shared pages among their sharers):", "",
-                  "| N | processes | completed | ticks/s | × floor | missed controls | first tick s | exit s | peak RSS MB | peak PSS MB | load |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| N | launcher | processes | completed | ticks/s | × floor | missed controls | first tick s | exit s | peak RSS MB | peak PSS MB | load |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["big"]:
             s = r["startup"]
-            lines.append(f"| {r['n']} | {r['peak_processes']} | {'yes' if r['completed'] else 'no (exit ' + str(r['exit_code']) + ')'} | "
+            lines.append(f"| {r['n']} | {r.get('launcher') or '–'} | {r['peak_processes']} | {'yes' if r['completed'] else 'no (exit ' + str(r['exit_code']) + ')'} | "
                          f"{_fmt(r['ticks_per_s'])} | {_fmt(r.get('x_floor'), '.2f')} | {r['missed_controls']} | "
                          f"{_fmt(s['first_tick'], '.1f')} | {_fmt(s['exit'], '.1f')} | {_fmt(r['peak_rss_mb'])} | {_fmt(r['peak_pss_mb'])} | "
                          f"{_load(r['loadavg_1min'][0])} |")
+    lines += scaling_tables(res)
     lines += ["", "In-process engines (same ring scenarios):", "",
               "| N | engine | ticks | ticks/s (median tick) | ticks/s (mean) | agent-ticks/s |", "|---|---|---|---|---|---|"]
     for r in res["inproc"]:
         lines.append(f"| {r['n']} | {r['engine']} | {r['ticks']} | {r['ticks_per_s']:.0f} | {r['mean_ticks_per_s']:.0f} | {r['agent_ticks_per_s']:.3g} |")
     return "\n".join(lines) + "\n"
+
+
+def scaling_tables(res: dict) -> list[str]:
+    """Start-up against N (fork server and spawned), memory per role process, bytes per tick."""
+    st = res.get("startup") or {}
+    bare = ((st.get("roles") or {}).get("bare_import") or {}).get("wall_s")
+    rows = sorted([r for r in [*res.get("cosim", []), *(res.get("big") or [])] if r.get("record")]
+                  + [x for x in (st, st.get("spawned")) if x and x.get("startup")], key=lambda r: (r["n"], r.get("launcher") or ""))
+    if not rows:
+        return []
+    out = ["", "Start-up, memory and traffic against N (recording; seconds after the command; the bare process is "
+               f"`{(st.get('roles') or {}).get('bare_import', {}).get('command', 'python -c ...')}`, "
+               f"{_fmt(bare, '.2f')} s wall in this run; PSS and USS: the median follower's peak, and the world's; "
+               "bytes per tick: what the world, the run's router, received and sent per tick on its TCP connections, from `ss -ti`):", "",
+           "| N | launcher | last spawned | router up | last token | clock 0 | clock 0 / bare process | follower PSS MB | "
+           "follower USS MB | world PSS MB | router bytes in/tick | router bytes out/tick | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        s = r["startup"]
+        ratio = None if not (bare and s.get("first_tick")) else s["first_tick"] / bare
+        loads = r.get("loadavg_1min") or []
+        load = _load((min(a for a, _ in loads), max(b for _, b in loads))) if loads else "–"
+        out.append(f"| {r['n']} | {r.get('launcher') or '–'} | {_fmt(s.get('spawn_last'), '.1f')} | {_fmt(s.get('router_up'), '.1f')} | "
+                   f"{_fmt(s.get('tokens_last'), '.1f')} | {_fmt(s.get('first_tick'), '.1f')} | {_fmt(ratio, '.0f')}× | "
+                   f"{_fmt(r.get('pss_mb_follower'), '.1f')} | {_fmt(r.get('uss_mb_follower'), '.1f')} | {_fmt(r.get('pss_mb_world'), '.1f')} | "
+                   f"{_fmt(r.get('router_read_bytes_per_tick'))} | {_fmt(r.get('router_written_bytes_per_tick'))} | {load} |")
+    return out
 
 
 def _loadtuple(load) -> str:

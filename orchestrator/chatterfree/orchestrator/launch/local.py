@@ -43,7 +43,10 @@ from .security import check_endpoints, check_listen, write_credentials
 from .swarm import Swarm
 from .watch import RunWatch, StartupReport, WatchConfig, declare
 
-PROCESS_MB = 60.0  # resident memory of one role process, measured here (54-56 MB each)
+PROCESS_MB = 60.0  # resident memory of one spawned role process, measured here (54-56 MB each)
+#: what one role process forked from the fork server adds (its PSS: 13-14 MB at N = 4 and falling
+#: as more processes share the server's pages, `chatterfree bench`), with room to spare
+FORKED_PROCESS_MB = 25.0
 
 
 def memory_available_mb() -> float | None:
@@ -57,13 +60,15 @@ def memory_available_mb() -> float | None:
     return None
 
 
-def check_capacity(robots: int, *, max_robots: int | None = None) -> None:
+def check_capacity(robots: int, *, max_robots: int | None = None, forked: bool = False) -> None:
     """Refuse up front a swarm this machine cannot hold: one process per robot plus the world,
-    leader, recorder and orchestrator, about PROCESS_MB each (``max_robots`` overrides)."""
+    leader, recorder and orchestrator, about PROCESS_MB each, or FORKED_PROCESS_MB when the
+    processes are ``forked`` from the fork server (``max_robots`` overrides)."""
+    each = FORKED_PROCESS_MB if forked else PROCESS_MB
     avail = memory_available_mb()
-    cap = max_robots if max_robots is not None else (None if avail is None else int(0.9 * avail / PROCESS_MB) - 4)
+    cap = max_robots if max_robots is not None else (None if avail is None else int(0.9 * avail / each) - 4)
     if cap is not None and robots > cap:
-        need = (robots + 4) * PROCESS_MB / 1024
+        need = (robots + 4) * each / 1024
         have = "unknown" if avail is None else f"{avail / 1024:.1f} GB"
         raise UsageError(f"{robots} robots need {robots + 4} processes, about {need:.1f} GB of memory ({have} available); "
                          f"this machine takes at most {max(cap, 0)} robots in a co-simulation "
