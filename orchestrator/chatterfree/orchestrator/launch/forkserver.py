@@ -15,7 +15,7 @@ to one thread in the server, see :data:`SERVER_ENV`). Each child
 * writes stdout and stderr to its log file, reads nothing (stdin is /dev/null), and shows the
   command line of the spawned child (``python -m chatterfree follower ... --id 3``) in the
   process table, as its process title;
-* runs ``chatterfree <argv>`` exactly as the spawned process would (:func:`chatterfree.orchestrator.cli.entry`).
+* runs ``chatterfree <argv>`` exactly as the spawned process would (``python -m chatterfree``, by :mod:`runpy`).
 
 The protocol, one JSON object per line: the orchestrator writes ``{"argv": [...], "log": PATH}``
 on the server's stdin, the server answers ``{"pid": PID}`` (or ``{"error": TEXT}``) on its
@@ -107,9 +107,9 @@ def _child(argv: list[str], log: str, env: dict[str, str], server_pid: int) -> N
     os.environ.clear()
     os.environ.update(env)
     sys.argv = ["chatterfree", *argv]
-    from chatterfree.orchestrator.cli import entry
+    import runpy
 
-    entry()  # never returns: os._exit with the command's code
+    runpy.run_module("chatterfree", run_name="__main__", alter_sys=True)  # as `python -m chatterfree`: it ends in os._exit
 
 
 def serve() -> int:
