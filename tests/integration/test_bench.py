@@ -58,7 +58,14 @@ def test_bench_quick_json_smoke(tmp_path):
     assert 0 <= ph["spawn_first"] <= ph["spawn_last"] <= ph["exit"], ph
     assert ph["router_up"] <= ph["tokens_first"] <= ph["tokens_last"] <= ph["exit"], ph
     assert ph["first_tick"] <= ph["exit"] - ph["shutdown"] <= ph["exit"], ph
-    assert set(st["roles"]) == {"world", "leader", "follower", "record", "python_c_pass"}
+    assert set(st["roles"]) == {"world", "leader", "follower", "record", "python_c_pass", "bare_import"}
+    assert st["roles"]["bare_import"]["wall_s"] > 0 and st["roles"]["bare_import"]["cpu_s"] > 0
+    # the same start-up forked from the fork server and spawned (--spawn), with each role process's memory
+    assert st["launcher"] == "fork" and st["spawned"]["launcher"] == "spawn" and st["spawned"]["completed"] == 1
+    for row in (st, st["spawned"]):
+        assert row["startup"]["first_tick"] is not None
+        assert 0 < row["uss_mb_follower"] <= row["pss_mb_follower"], row
+        assert row["router_read_bytes_per_tick"] is None or row["router_read_bytes_per_tick"] > 0
     assert all(st["roles"][role]["modules"] > 0 for role in ("world", "leader", "follower", "record"))
     # a role process does not import the tools behind other commands
     assert all(st["roles"][role]["tool_modules"] == [] for role in ("world", "leader", "follower", "record")), st["roles"]

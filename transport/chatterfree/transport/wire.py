@@ -323,7 +323,7 @@ class Report(Message):
 class RunConfig(Message):
     """The run as the orchestrator serves it: the scenario text and the run's settings."""
 
-    toml: str = wf(wt.STR, "", "the scenario TOML")
+    toml: str = wf(wt.SCENARIO_TEXT, "", "the scenario TOML")
     origin: str = wf(wt.STR, "", "built-in name or file path")
     record: bool = wf(wt.BOOL, "", "whether a recorder takes part", keyword=True)
     settings: dict[str, Any] = wf(wt.MAP, "", "run settings (deadline, ...)", required=False, keyword=True, default={})

@@ -15,6 +15,7 @@ from itertools import chain
 from typing import Any
 
 from chatterfree.consensus.delay import MAX_DELAY_TICKS
+from chatterfree.consensus.scenarioparts import MAX_TEXT_BYTES
 
 __all__ = [
     "WireError", "Ctx", "NO_CTX", "WireType", "MAX_PAYLOAD", "PAYLOAD_BASE", "PAYLOAD_PER_ROBOT", "PAYLOAD_PER_EDGE",
@@ -195,6 +196,15 @@ def _str(x: Any, ctx: Ctx) -> str:
         raise WireError("bad_type", "expected str")
     if len(x) > _MAX_TEXT:
         raise WireError("too_large", "string too long")
+    return x
+
+
+def _scenario_text(x: Any, ctx: Ctx) -> str:
+    """A scenario's TOML: as long as the scenario reader admits (a 512-robot ring is 100 KB)."""
+    if type(x) is not str:
+        raise WireError("bad_type", "expected str")
+    if len(x) > MAX_TEXT_BYTES:
+        raise WireError("too_large", "scenario text too long")
     return x
 
 
@@ -396,6 +406,7 @@ NONNEG_INT = WireType(_nonneg("expected int >= 0"), _int_from(0), {"type": "inte
 FLOAT = WireType(_float, _f, _NUM)
 NONNEG_FLOAT = WireType(_nonneg_float, _f, {"type": "number", "minimum": 0})
 STR = WireType(_str, _text, {"type": "string"})
+SCENARIO_TEXT = WireType(_scenario_text, _text, {"type": "string"})
 BOOL = WireType(_bool, lambda x, name: bool(x), {"type": "boolean"})
 SHA256 = WireType(_sha256, _text, {"type": "string", "pattern": "^[0-9a-f]{64}$"})
 LEVEL = WireType(_enum(LEVELS, "level must be info|warn|error"), _member(LEVELS), {"enum": sorted(LEVELS)})

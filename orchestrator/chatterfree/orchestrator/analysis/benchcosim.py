@@ -148,6 +148,8 @@ def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, star
     res["startup"]["spawn_last"] = spawned[-1] if spawned else None
     if not res["completed"]:
         res["stderr_tail"] = result.stderr[-400:]
+        res["end_reason"] = summary.get("end_reason") or summary.get("summary_missing")
+        res["stdout_tail"] = result.stdout[-400:]
     if t_done and res["wall_s"] and res["ticks"]:
         t1 = t_done[0]
         t0 = t1 - res["wall_s"]
@@ -342,9 +344,11 @@ def measure_big(ns, workdir: Path, spawned_ns=BIG_SPAWNED_N) -> list[dict]:
             f"(PSS {res['peak_pss_mb']:.0f} MB) over {res['peak_processes']} processes, follower PSS "
             f"{_fmt(res.get('pss_mb_follower'), '.1f')} MB USS {_fmt(res.get('uss_mb_follower'), '.1f')} MB, "
             f"load {res['loadavg_1min_before']:.1f}-{res['loadavg_1min_after']:.1f}"
-            + ("" if res["completed"] else f" (NOT completed, exit {res['exit_code']}: {res.get('stderr_tail', '')[-200:]})"))
+            + ("" if res["completed"] else f" (NOT completed, exit {res['exit_code']}: {res.get('end_reason')}; "
+                                           f"{res.get('stderr_tail', '')[-200:]} {res.get('stdout_tail', '')[-200:]})"))
         row = _combine(n, True, [res])
         row["duration_s"] = BIG_DURATION
+        row["end_reason"] = res.get("end_reason")
         row["peak_processes"] = res["peak_processes"]
         row["exit_code"] = res["exit_code"]
         rows.append(row)

@@ -53,8 +53,10 @@ def payload_sizes(n: int) -> dict[str, int]:
                                                     [(0.98765432109, -0.12345678901)] * n)))}
 
 
-def role_member(endpoint: str, run: str, index: int, size: int) -> int:
-    """Child: follower ``index`` (0-based) or the leader (index N): answer every clock with ``size`` bytes."""
+def role_member(endpoint: str, run: str, index: int, size: int, open_timeout: float = 30.0) -> int:
+    """Child: follower ``index`` (0-based) or the leader (index N): answer every clock with ``size``
+    bytes; its session must open within ``open_timeout`` s (the floor's start-up timeout, which
+    grows with N: hundreds of members start at once)."""
     import zenoh
 
     from chatterfree.transport.session import open_session
@@ -68,7 +70,7 @@ def role_member(endpoint: str, run: str, index: int, size: int) -> int:
 
     threading.Thread(target=idle_watchdog, daemon=True).start()
     body = b"\0" * max(0, size - _REPLY_HEAD.size)
-    session = open_session(mode="client", connect=[endpoint], open_timeout=30.0)
+    session = open_session(mode="client", connect=[endpoint], open_timeout=open_timeout)
     try:
         up = session.declare_publisher(f"{run}/up/{index}")
         clock = session.declare_subscriber(f"{run}/clock", zenoh.handlers.FifoChannel(64))
@@ -140,7 +142,8 @@ def measure_lockstep(n: int, ticks: int, warmup: int = 50, *, startup_timeout: f
         t_spawn = time.monotonic()
         for index in range(members):
             size = sizes["leader"] if index == n else sizes["control"]
-            cmd = [sys.executable, "-m", "chatterfree.orchestrator.analysis.floor", "--_member", ep, run, str(index), str(size)]
+            cmd = [sys.executable, "-m", "chatterfree.orchestrator.analysis.floor", "--_member", ep, run, str(index), str(size),
+                   repr(startup_timeout)]
             procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         present: set[str] = set()
         while len(present) < members:
@@ -208,7 +211,7 @@ def _stop_members(clock, procs: list[subprocess.Popen]) -> None:
 
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--_member"]:
-        return role_member(argv[1], argv[2], int(argv[3]), int(argv[4]))
+        return role_member(argv[1], argv[2], int(argv[3]), int(argv[4]), *(float(a) for a in argv[5:6]))
     n, ticks = (int(a) for a in argv[:2]) if len(argv) >= 2 else (4, 2000)
     print(measure_lockstep(n, ticks))
     return 0
