@@ -77,7 +77,9 @@ def encode_run_config(sc: Scenario, *, record: bool, settings: dict[str, object]
 
 
 def connect(conn: Connection, startup_timeout: float, settings: dict[str, object] | None = None) -> Link:
-    """Open this process's session: a router if it listens, else a client of ``connect``."""
+    """Open this process's session: a router if it listens, else a client of ``connect``, trying
+    for the whole ``startup_timeout`` (which grows with N and the load: hundreds of processes
+    connecting at once to one loaded router take longer than any fixed bound)."""
     try:
         keys.validate_run_id(conn.run)
     except ValueError as exc:
@@ -91,7 +93,7 @@ def connect(conn: Connection, startup_timeout: float, settings: dict[str, object
         raise UsageError(f"--secure: {exc}") from None
     try:
         session = open_session(mode=mode, listen=conn.listen, connect=conn.connect, config_file=conn.zenoh_config,
-                               open_timeout=min(10.0, startup_timeout), settings=settings, secure=identity)
+                               open_timeout=startup_timeout, settings=settings, secure=identity)
     except TransportError as exc:
         raise RunAborted(str(exc)) from None
     return Link(session, conn.run)
