@@ -29,6 +29,12 @@ def _followers(run_id: str, n: int, timeout: float = 60.0) -> list[psutil.Proces
     raise AssertionError(f"{len(found)} of {n} followers of run {run_id} after {timeout:g} s")
 
 
+def _start_realtime(sc, tmp_path, run_id: str) -> CosimProcess:
+    """A run on the wall clock, so that it lasts long enough to be looked at from outside."""
+    return CosimProcess(sc, tmp_path / "out", "--quiet", "--no-figures", "--realtime", run_id=run_id, listen=free_tcp_endpoint(),
+                        new_session=True)
+
+
 @pytest.mark.timeout(400)
 def test_forked_and_spawned_runs_give_the_inproc_hash(tmp_path, short_scenario):
     sc = short_scenario(duration=3.0)
@@ -45,9 +51,7 @@ def test_forked_and_spawned_runs_give_the_inproc_hash(tmp_path, short_scenario):
 def test_each_forked_child_is_in_the_process_table_with_its_own_pid(tmp_path, short_scenario):
     sc = short_scenario(duration=4.0)
     run_id = new_run_id("fork")
-    # on the wall clock, so that the run lasts long enough to be looked at from outside
-    run = CosimProcess(sc, tmp_path / "out", "--quiet", "--no-figures", "--realtime", run_id=run_id, listen=free_tcp_endpoint(),
-                       new_session=True)
+    run = _start_realtime(sc, tmp_path, run_id)
     try:
         followers = _followers(run_id, 4)
         server = {psutil.Process(p.ppid()) for p in followers}
@@ -68,8 +72,7 @@ def test_each_forked_child_is_in_the_process_table_with_its_own_pid(tmp_path, sh
 def test_killing_the_orchestrator_leaves_no_forked_child(tmp_path, short_scenario):
     sc = short_scenario(duration=60.0)
     run_id = new_run_id("forkkill")
-    run = CosimProcess(sc, tmp_path / "out", "--quiet", "--no-figures", "--realtime", run_id=run_id, listen=free_tcp_endpoint(),
-                       new_session=True)
+    run = _start_realtime(sc, tmp_path, run_id)
     try:
         followers = _followers(run_id, 4)
         server = psutil.Process(followers[0].ppid())

@@ -191,21 +191,19 @@ def _id_check(lo: int) -> Check:
     return check
 
 
-def _str(x: Any, ctx: Ctx) -> str:
-    if type(x) is not str:
-        raise WireError("bad_type", "expected str")
-    if len(x) > _MAX_TEXT:
-        raise WireError("too_large", "string too long")
-    return x
+def _string(limit: int, too_long: str) -> Check:
+    def check(x: Any, ctx: Ctx) -> str:
+        if type(x) is not str:
+            raise WireError("bad_type", "expected str")
+        if len(x) > limit:
+            raise WireError("too_large", too_long)
+        return x
+    return check
 
 
-def _scenario_text(x: Any, ctx: Ctx) -> str:
-    """A scenario's TOML: as long as the scenario reader admits (a 512-robot ring is 100 KB)."""
-    if type(x) is not str:
-        raise WireError("bad_type", "expected str")
-    if len(x) > MAX_TEXT_BYTES:
-        raise WireError("too_large", "scenario text too long")
-    return x
+_str = _string(_MAX_TEXT, "string too long")
+#: a scenario's TOML: as long as the scenario reader admits (a 512-robot ring is 100 KB)
+_scenario_text = _string(MAX_TEXT_BYTES, "scenario text too long")
 
 
 def _bool(x: Any, ctx: Ctx) -> bool:
