@@ -45,6 +45,7 @@ class CpuSampler(threading.Thread):
         everyone: list[int] = [self.root_pid]
         last_scan = 0.0
         last_pss = 0.0
+        measured = 0  # role processes known at the last memory sweep
         last_traffic = 0.0
         while not self.halt.is_set():
             now = time.monotonic()
@@ -75,8 +76,9 @@ class CpuSampler(threading.Thread):
                 rss = [_rss_bytes(pid) for pid in everyone]
                 self.peak_rss_bytes = max(self.peak_rss_bytes, sum(r for r in rss if r))
                 self.peak_processes = max(self.peak_processes, sum(1 for r in rss if r))
-                if now - last_pss > 2.0:  # smaps_rollup walks every mapping: sampled less often
-                    last_pss = now
+                # smaps_rollup walks every mapping: sampled every 2 s, or 1 s after new role processes
+                if now - last_pss > 2.0 or (len(procs) > measured and now - last_pss > 1.0):
+                    last_pss, measured = now, len(procs)
                     mem = {pid: _pss_uss_bytes(pid) for pid in everyone}
                     self.peak_pss_bytes = max(self.peak_pss_bytes, sum(m[0] for m in mem.values() if m))
                     for pid, m in mem.items():
