@@ -236,7 +236,9 @@ def test_startup_timeout_names_who_never_came(short_scenario, tmp_path):
     from support.swarm import CosimRun
 
     sc = short_scenario(duration=2.0)
-    run = CosimRun(sc, tmp_path / "st", extra=("--startup-timeout", "6"))
+    # spawned (--spawn): a follower forked from the fork server has nothing left to import and
+    # declares its token within milliseconds, before it could be stopped from here
+    run = CosimRun(sc, tmp_path / "st", extra=("--startup-timeout", "6", "--spawn"))
     try:
         # stop every follower as soon as it exists: they never declare their tokens in time
         end = time.monotonic() + 60
