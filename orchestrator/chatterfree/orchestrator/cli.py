@@ -35,7 +35,7 @@ def _add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config (TLS, mTLS, user/password); our keys apply on top")
     p.add_argument("--startup-timeout", type=positive_float("--startup-timeout"), default=30.0,
                    help="seconds to wait for the run config and the other processes (default 30)")
-    from .launch.security import add_security_flags
+    from .secureflags import add_security_flags
 
     add_security_flags(p, "DIR/<cn> of this role")
 
@@ -116,10 +116,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE", help="cosim: Zenoh JSON5 config passed to every process")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--max-robots", type=int, default=None, metavar="N",
-                   help="cosim: the largest swarm to start (default: what the free memory holds, about 60 MB per process)")
+                   help="cosim: the largest swarm to start (default: what the free memory holds, about 25 MB per forked process, 60 MB spawned)")
     p.add_argument("--secure", action="store_true",
                    help="cosim: fresh credentials for this run (in OUT/credentials): mutual TLS and access control")
     p.add_argument("--insecure", action="store_true", help="cosim: allow a --listen beyond loopback without TLS (warns)")
+    p.add_argument("--spawn", action="store_true",
+                   help="cosim: spawn each process afresh instead of forking it from a fork server that imported the modules once")
     _add_realtime(p)
     from .view.cliargs import add_run_view_flags, add_view_options, add_view_parser
 
@@ -342,7 +344,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 def role_config(args: argparse.Namespace) -> Any:
     from chatterfree.runtime.process import Connection, RoleConfig
 
-    from .launch.security import role_identity
+    from .secureflags import role_identity
 
     conn = Connection(run=args.run, connect=tuple(args.connect), listen=tuple(args.listen), zenoh_config=args.zenoh_config,
                       secure=role_identity(args.command, args))
@@ -419,9 +421,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if realtime is not None and args.engine != "cosim":
         raise UsageError(f"--realtime runs the co-simulation; the {args.engine} engine has no wall clock")
     if args.engine == "cosim":
+        from .launch.forkserver import available
         from .launch.local import check_capacity
 
-        check_capacity(sc.n, max_robots=args.max_robots)
+        check_capacity(sc.n, max_robots=args.max_robots, forked=available() and not args.spawn)
     if args.engine == "vectorized":
         from chatterfree.consensus.vectorized import VectorizedUnsupported, check_supported
 
@@ -436,7 +439,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return run_inproc_cli(sc, out, figures=not args.no_figures, quiet=args.quiet, engine=args.engine)
     from .launch.local import run_local
     from .launch.plan import startup_timeout_for
-    from .progress import TickProgress
+    from .progress import TickProgress, command_started
 
     show = not args.quiet and sys.stdout.isatty()
     observers = tuple(o for o, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None)
@@ -445,7 +448,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
                                   mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
-                                  secure=args.secure, insecure=args.insecure, realtime=realtime, plant=plant,
+                                  secure=args.secure, insecure=args.insecure, realtime=realtime, plant=plant, started_at=command_started(),
+                                  fork=not args.spawn,
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)
     return code
