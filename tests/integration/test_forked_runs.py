@@ -4,13 +4,16 @@ nothing left when the orchestrator is killed."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import time
+from collections.abc import Iterator
 
 import psutil
 import pytest
 
 from chatterfree.orchestrator.launch.harness import CosimProcess, run_cosim
+from chatterfree.orchestrator.launch.plan import startup_timeout_for
 from chatterfree.transport.session import free_tcp_endpoint
 from support.procs import run_processes
 from support.swarm import inproc_hash, new_run_id
@@ -18,7 +21,8 @@ from support.swarm import inproc_hash, new_run_id
 pytestmark = pytest.mark.integration
 
 
-def _followers(run_id: str, n: int, timeout: float = 60.0) -> list[psutil.Process]:
+def _followers(run_id: str, n: int) -> list[psutil.Process]:
+    timeout = startup_timeout_for(n)  # what the run itself gives its processes to start
     end = time.monotonic() + timeout
     found: list[psutil.Process] = []
     while time.monotonic() < end:
@@ -29,10 +33,19 @@ def _followers(run_id: str, n: int, timeout: float = 60.0) -> list[psutil.Proces
     raise AssertionError(f"{len(found)} of {n} followers of run {run_id} after {timeout:g} s")
 
 
-def _start_realtime(sc, tmp_path, run_id: str) -> CosimProcess:
-    """A run on the wall clock, so that it lasts long enough to be looked at from outside."""
-    return CosimProcess(sc, tmp_path / "out", "--quiet", "--no-figures", "--realtime", run_id=run_id, listen=free_tcp_endpoint(),
-                        new_session=True)
+@contextlib.contextmanager
+def _forked_run(sc, tmp_path, name: str) -> Iterator[tuple[str, CosimProcess, list[psutil.Process]]]:
+    """A run on the wall clock (so that it lasts long enough to be looked at from outside), its id
+    and its four followers once they are all there; killed, with whatever it left, on the way out."""
+    run_id = new_run_id(name)
+    run = CosimProcess(sc, tmp_path / "out", "--quiet", "--no-figures", "--realtime", run_id=run_id, listen=free_tcp_endpoint(),
+                       new_session=True)
+    try:
+        yield run_id, run, _followers(run_id, 4)
+    finally:
+        run.kill()
+        for p in run_processes(run_id):
+            p.kill()
 
 
 @pytest.mark.timeout(400)
@@ -49,32 +62,23 @@ def test_forked_and_spawned_runs_give_the_inproc_hash(tmp_path, short_scenario):
 
 @pytest.mark.timeout(300)
 def test_each_forked_child_is_in_the_process_table_with_its_own_pid(tmp_path, short_scenario):
-    sc = short_scenario(duration=4.0)
-    run_id = new_run_id("fork")
-    run = _start_realtime(sc, tmp_path, run_id)
-    try:
-        followers = _followers(run_id, 4)
+    with _forked_run(short_scenario(duration=4.0), tmp_path, "fork") as (run_id, run, followers):
         server = {psutil.Process(p.ppid()) for p in followers}
         assert len(server) == 1 and next(iter(server)).ppid() == run.pid  # the orchestrator's fork server
         seen = {int(p.cmdline()[p.cmdline().index("--id") + 1]): p.pid for p in followers}
         res = run.finish(200)
-    finally:
-        run.kill()
+        left = run_processes(run_id)  # before the clean-up kills anything
     assert res.exit_code == 0, res.stdout + res.stderr
     assert res.summary is not None and res.summary["launcher"] == "fork"
     table = {p["id"]: p["pid"] for p in res.summary["processes"] if p["role"] == "follower"}
     assert table == seen
     assert len({p["pid"] for p in res.summary["processes"]}) == len(res.summary["processes"]) == 7
-    assert run_processes(run_id) == []
+    assert left == []
 
 
 @pytest.mark.timeout(300)
 def test_killing_the_orchestrator_leaves_no_forked_child(tmp_path, short_scenario):
-    sc = short_scenario(duration=60.0)
-    run_id = new_run_id("forkkill")
-    run = _start_realtime(sc, tmp_path, run_id)
-    try:
-        followers = _followers(run_id, 4)
+    with _forked_run(short_scenario(duration=60.0), tmp_path, "forkkill") as (run_id, run, followers):
         server = psutil.Process(followers[0].ppid())
         family = [server, *run_processes(run_id)]
         assert {p.pid for p in family} >= {server.pid, *(p.pid for p in followers)}
@@ -82,8 +86,3 @@ def test_killing_the_orchestrator_leaves_no_forked_child(tmp_path, short_scenari
         run.proc.wait(timeout=30)
         gone, alive = psutil.wait_procs(family, timeout=60)
         assert alive == [], [p.pid for p in alive]
-    finally:
-        run.kill()
-        for p in run_processes(run_id):
-            p.kill()
-    assert run_processes(run_id) == []
