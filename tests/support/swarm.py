@@ -55,8 +55,10 @@ def inproc(scenario: str, out: Path) -> dict:
 
 # ---------------------------------------------------------------------- scenarios
 def scenario_text(name: str = "paper") -> str:
-    out = subprocess.run(chatterfree_cmd() + ["show", name], capture_output=True, text=True, timeout=30, check=True)
-    return out.stdout
+    """What ``chatterfree show NAME`` prints, read in this process (no child to wait for)."""
+    from chatterfree.consensus.scenario import load_scenario
+
+    return load_scenario(name).source
 
 
 def write_short_scenario(path: Path, *, duration: float = 6.0, name: str = "paper", edits: dict[str, str] | None = None) -> Path:
