@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chatterfree.orchestrator.analysis.bench import ring_scenario_toml
+from chatterfree.orchestrator.analysis.benchcosim import ring_scenario_toml
 from chatterfree.transport.ros2.messages import ODOMETRY, RunTopics
 from chatterfree.transport.ros2.typesupport import typestore
 
