@@ -10,6 +10,7 @@ import psutil
 import pytest
 
 from chatterfree.consensus.scenario import builtin_names
+from chatterfree.orchestrator.launch.local import ORCHESTRATOR_KEYS
 from chatterfree.transport import keys
 from chatterfree.transport.link import Link
 from chatterfree.transport.session import open_session
@@ -90,7 +91,7 @@ def test_summarize_equals_live_summary(tmp_path):
         r = run_cli(["summarize", str(out / "run.mcap")])
         assert r.returncode == 0, r.stderr
         again = json.loads(r.stdout)
-        wall = {"wall_s", "ticks_per_s", "processes", "run_id", "endpoint", "orchestrator_wall_s", "launcher"}
+        wall = {"wall_s", "ticks_per_s", *ORCHESTRATOR_KEYS}
         assert {k: v for k, v in live.items() if k not in wall} == {k: v for k, v in again.items() if k not in wall}
         for png in ("formation.png", "inputs.png", "error.png"):
             assert (out / png).stat().st_size > 10_000

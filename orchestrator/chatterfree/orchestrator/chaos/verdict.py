@@ -15,13 +15,14 @@ from typing import Any
 
 from chatterfree.consensus.summary import strip_wall
 
+from ..launch.local import ORCHESTRATOR_KEYS
 from .execute import Executed
 from .schedule import Action, expectation
 
 __all__ = ["Invariant", "Evidence", "check_all", "INVARIANTS"]
 
 INVARIANTS = ("ends", "log_whole", "faults_recorded", "exact_replay", "converges")
-LIVE_ONLY = ("summary_missing", "endpoint", "run_id", "orchestrator_wall_s")  # keys the orchestrator may add to the live summary only
+LIVE_ONLY = ORCHESTRATOR_KEYS  # keys the orchestrator may add to the live summary only
 
 
 @dataclass(frozen=True)

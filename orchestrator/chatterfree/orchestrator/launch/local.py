@@ -48,6 +48,10 @@ PROCESS_MB = 60.0  # resident memory of one spawned role process, measured here 
 #: as more processes share the server's pages, `chatterfree bench`), with room to spare
 FORKED_PROCESS_MB = 25.0
 
+#: What the orchestrator adds to the recorder's summary.json of a local run (``summarize`` of
+#: the log cannot know them): everything else of the live summary equals the log's.
+ORCHESTRATOR_KEYS = ("run_id", "endpoint", "processes", "orchestrator_wall_s", "launcher", "security", "summary_missing")
+
 
 def memory_available_mb() -> float | None:
     try:
@@ -206,7 +210,7 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
     if world_rc is not None and world_rc < 0 and not interrupted:
         summary["end_reason"] = "world_lost"  # killed: it was the router, so only we can tell
     summary.update({"run_id": run_id, "endpoint": listen, "processes": procs, "orchestrator_wall_s": wall,
-                    "launcher": swarm.launcher})
+                    "launcher": swarm.launcher})  # ORCHESTRATOR_KEYS
     if creds is not None:
         summary["security"] = {"mode": "mtls+acl", "credentials": str(creds.resolve())}
     try:
