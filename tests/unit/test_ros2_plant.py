@@ -71,6 +71,20 @@ def test_tick_zero_waits_for_every_robots_first_odometry_and_poses_are_the_newes
     assert per[0]["odometry"] == 2 and per[1]["odometry"] == 1
 
 
+def test_the_heading_is_continuous_across_the_odometrys_wrap_at_pi():
+    """A quaternion's yaw lies in (-pi, pi]; the chained form's xi1 is theta itself, so a jump of
+    2 pi would make a robot turn a whole circle. The plant unwraps it, as the integrator's is."""
+    plant, _sent, clock = make(n=1)
+    for seq, yaw in enumerate((3.0, 3.1, -3.1, -2.9, 3.1), start=1):
+        assert plant.take(odom(1, (0.0, 0.0, yaw), WALL0 + seq, seq, seq=seq)) is None
+        clock.wall = WALL0 + seq
+        theta = plant.poses(seq)[0, 2]
+        assert math.isclose(math.remainder(theta - yaw, math.tau), 0.0, abs_tol=1e-9)
+    assert theta == pytest.approx(3.1)  # -2.9 was 3.38; back to 3.1, never round the circle
+    assert plant.take(odom(1, (0.0, 0.0, -3.1), WALL0 + 9, 9, seq=9)) is None
+    assert plant.poses(9)[0, 2] == pytest.approx(2 * math.pi - 3.1)
+
+
 def test_nothing_measured_is_null():
     plant, _sent, _clock = make()
     rep = plant.report()

@@ -90,7 +90,7 @@ def pose_age_ms(ages_s: list[float]) -> dict[str, float | int | None]:
 class _Pose:
     x: float
     y: float
-    yaw: float
+    yaw: float  # continuous: the odometry's yaw, unwrapped against the robot's previous one
     stamp_ns: int  # the odometry's header stamp (the robot's clock, ns since the epoch)
     arrived_ns: int  # time.monotonic_ns() when the world's loop took it
     gid: bytes | None  # the publisher's GID (rmw_zenoh), the one this robot's odometry comes from
@@ -157,6 +157,8 @@ class Ros2Plant(Plant):
                 return "foreign_publisher"  # a second publisher on the robot's odometry while its own still speaks
             if gid == last.gid and msg.stamp_ns < last.stamp_ns:
                 return "out_of_order"
+        if last is not None:  # the heading a law sees turns on, never jumps by 2 pi (as the integrator's)
+            yaw = last.yaw + math.remainder(yaw - last.yaw, math.tau)
         self.newest[i - 1] = _Pose(x, y, yaw, msg.stamp_ns, item.t_ns, gid)
         self.odometry[i - 1] += 1
         return None
