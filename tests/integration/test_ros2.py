@@ -94,7 +94,8 @@ def mirrored(tmp_path_factory):
     """`chatterfree run` of a short paper, a plain observer, then `chatterfree ros2` joined to it."""
     tmp = tmp_path_factory.mktemp("ros2")
     scenario = write_short_scenario(tmp / "paper.toml", duration=DURATION)
-    run = CosimRun(scenario, tmp / "run", deadline=30.0, extra=STARTUP)
+    # --await ros2: tick 0 waits for the bridge started below on its own, so that it mirrors every tick
+    run = CosimRun(scenario, tmp / "run", deadline=30.0, extra=(*STARTUP, "--await", "ros2"))
     observer = bridge = None
     try:
         observer = Observer(run.endpoint)

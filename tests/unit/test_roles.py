@@ -286,6 +286,9 @@ def test_the_plan_makes_the_world_await_the_viewer_and_the_bridge_it_starts():
     assert "--await" not in world_argv()
     argv = world_argv(viewer=("--save", "x.rrd"), ros2=())
     assert [argv[i + 1] for i, a in enumerate(argv) if a == "--await"] == ["viewer", "ros2"]
+    for kw in ({"awaited": ("ros2",)}, {"ros2": (), "awaited": ("ros2",)}):  # run --await: a bridge started on its own
+        argv = world_argv(**kw)
+        assert [argv[i + 1] for i, a in enumerate(argv) if a == "--await"] == ["ros2"]
 
 
 def test_world_leader_loss_ends_the_run_after_a_moment():

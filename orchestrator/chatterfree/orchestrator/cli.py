@@ -442,14 +442,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .progress import TickProgress, command_started
 
     show = not args.quiet and sys.stdout.isatty()
-    observers = tuple(o for o, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None)
+    observers = tuple(o for o, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None or o in args.awaited)
     startup = args.startup_timeout if args.startup_timeout is not None else startup_timeout_for(sc.n, observers=observers)
     with TickProgress(sc.ticks, enabled=show) as bar:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
                                   mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
                                   secure=args.secure, insecure=args.insecure, realtime=realtime, plant=plant, started_at=command_started(),
-                                  fork=not args.spawn,
+                                  fork=not args.spawn, awaited=tuple(args.awaited),
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)
     return code

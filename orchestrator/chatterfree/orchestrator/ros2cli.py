@@ -78,6 +78,9 @@ def add_ros2_parsers(sub: Any, transport: Any, *, rosbag: bool = True) -> None:
 
 def add_run_ros2_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ros2", action="store_true", help="cosim: mirror the run on a ROS 2 graph (`chatterfree ros2` beside the swarm)")
+    p.add_argument("--await", dest="awaited", action="append", choices=("viewer", "ros2"), default=[],
+                   help="cosim: tick 0 waits (up to --startup-timeout) for a `chatterfree view` or `chatterfree ros2` started "
+                        "on its own, so that it sees every tick (repeatable)")
     p.add_argument("--plant", default=None, choices=PLANTS,
                    help="with --realtime: ros2 drives ROS 2 robots (Twist on cmd_vel, poses from odom) instead of integrating "
                         "them (default integrator; docs/ros2.md)")

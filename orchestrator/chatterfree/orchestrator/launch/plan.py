@@ -76,13 +76,14 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
          figures: bool = True, mcap: bool = True, serve_extra: tuple[str, ...] = (),
          viewer: tuple[str, ...] | None = None, secure: str | None = None, insecure: bool = False,
          realtime: dict[str, float | int] | None = None, ros2: tuple[str, ...] | None = None,
-         plant: tuple[str, ...] | None = None) -> list[Service]:
+         plant: tuple[str, ...] | None = None, awaited: tuple[str, ...] = ()) -> list[Service]:
     """Every process of a run of ``n`` followers; ``scenario`` is what ``serve`` loads.
 
     ``viewer``: the flags of a live viewer (``chatterfree view``), or None for no viewer;
     ``secure``: the root of the run's credentials as the processes see it; ``realtime``:
     ``{"speed": X[, "max_missed": N]}`` for a world that ticks on the wall clock, or None;
     ``ros2``: the flags of a ROS 2 bridge (``chatterfree ros2``), or None for none; ``plant``: the
+    ``awaited``: observers started outside the run (``viewer``, ``ros2``) whose token tick 0 waits for.
     world's plant flags (``--plant ros2 ...``), or None for the built-in integrator.
     """
     if router not in ("serve", "world"):
@@ -115,7 +116,9 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
                  *timing)
     else:
         world = ("world", *common, *timing)
-    world += tuple(arg for role, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None for arg in ("--await", role))
+    observers = [role for role, flags in (("viewer", viewer), ("ros2", ros2)) if flags is not None]
+    observers += [role for role in awaited if role not in observers]  # started outside the run
+    world += tuple(arg for role in observers for arg in ("--await", role))
     services.append(Service("world", "world", 0, world))
     services.append(Service("leader", "leader", 0, ("leader", *common)))
     services += [Service(f"follower-{i}", "follower", i, ("follower", *common, "--id", str(i))) for i in range(1, n + 1)]
