@@ -60,6 +60,11 @@ FULL_N = (4, 16, 32, 64)
 QUICK_N = (4, 16)
 INPROC_N = (4, 64, 1024)
 
+#: The simulated seconds of --quick's start-up run: long enough (several seconds of wall time once
+#: every role process is up) that the sampler's memory reading of each role process, taken a second
+#: after it appears, falls inside the run; a 1 s run of forked processes could end before it.
+QUICK_STARTUP_S = 6.0
+
 
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("bench", help="measure the Zenoh floor, co-sim lockstep rates and in-process engines")
@@ -98,7 +103,7 @@ def cmd_bench(args) -> int:
     with tempfile.TemporaryDirectory(prefix="chatterfree-bench-") as tmp:
         res["cosim"] = measure_cosim(ns, repeats, duration, Path(tmp))
         log("start-up ...")
-        res["startup"] = measure_startup(1 if quick else repeats, 1.0 if quick else None, Path(tmp))
+        res["startup"] = measure_startup(1 if quick else repeats, QUICK_STARTUP_S if quick else None, Path(tmp))
         if big:
             res["big"] = measure_big(BIG_N, Path(tmp))
     res["inproc"] = measure_inproc(INPROC_N, quick)
