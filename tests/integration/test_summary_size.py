@@ -16,6 +16,8 @@ import time
 import msgpack
 import pytest
 
+from chatterfree.recorder.mcapfile import read_run_log
+from chatterfree.transport import wire
 from support.intruder import Intruder
 from support.procs import chatterfree_cmd, role_pid
 
@@ -59,6 +61,14 @@ def test_eight_restarts_of_one_follower_give_a_small_summary(short_scenario, cos
     assert len(s["outages"]) == RESTARTS and missed["runs_total"] == RESTARTS == len(missed["runs"])
     assert sum(r["count"] for r in missed["runs"]) == missed["count"] > 0
     assert all(r["robot"] == 2 and r["count"] == r["to_tick"] - r["from_tick"] for r in missed["runs"])
-    # each run is the outage the world reported, as far as the controls go: from the tick the robot
-    # is marked dead to the tick it is back
-    assert [(r["from_tick"], r["to_tick"]) for r in missed["runs"]] == [(o["from_tick"], o["to_tick"]) for o in s["outages"]]
+    # each run is the outage the world reported, as far as the controls go: to the tick the robot is
+    # back, from the tick it is marked dead, or from the next one where its control of that tick had
+    # come in before its process's token went (it was sent, so it is no missed control; the robot is
+    # out for that tick all the same, and the world applied (0, 0))
+    applied = [wire.decode(payload, wire.Applied) for topic, _t, payload in read_run_log(run.out / "run.mcap").wire if topic == "applied"]
+    cmd, applied_u = {a.k: a.cmd[1] for a in applied}, {a.k: a.u[1] for a in applied}  # robot 2's sent and applied control
+    for r, o in zip(missed["runs"], s["outages"], strict=True):
+        assert r["to_tick"] == o["to_tick"], (r, o)
+        sent_in_fault_tick = cmd[o["from_tick"]] is not None
+        assert r["from_tick"] == o["from_tick"] + (1 if sent_in_fault_tick else 0), (r, o, cmd[o["from_tick"]])
+        assert tuple(applied_u[o["from_tick"]]) == (0.0, 0.0)  # out from the fault tick on, whatever it sent
