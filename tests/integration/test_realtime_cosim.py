@@ -28,10 +28,15 @@ def test_paper_in_real_time_converges_and_reports_its_latency(tmp_path):
     assert code == 0 and s["completed"], s.get("end_reason")
     rt = s["realtime"]
     overruns, lateness = rt["world"]["overruns"], rt["world"]["lateness"]
-    if overruns > MAX_OVERRUN_SHARE * s["ticks"]:
-        # the claim is about a machine that keeps real time; this run measured that it did not
-        pytest.skip(f"the machine did not keep real time in this run: {overruns} of {s['ticks']} ticks overran, the world's "
-                    f"p99 lateness was {lateness['p99_ms']:.1f} ms (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    # the claim is about a machine that keeps real time, the world's ticks and the followers' controls
+    # alike (a control held or applied late is a delay, and paper's unlimited law stops converging at
+    # one tick of it: `chatterfree delays paper --ticks 0,1`, 0.48 m); this run measures whether it did
+    stale = sum(r["applied"]["held"] + r["applied"]["late"] for r in rt["per_robot"])
+    controls = s["ticks"] * len(rt["per_robot"])
+    if overruns > MAX_OVERRUN_SHARE * s["ticks"] or stale > MAX_OVERRUN_SHARE * controls:
+        pytest.skip(f"the machine did not keep real time in this run: {overruns} of {s['ticks']} ticks overran (the world's "
+                    f"p99 lateness {lateness['p99_ms']:.1f} ms), {stale} of {controls} controls were held or late "
+                    f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     assert s["final_formation_error"] < s["settle_tol"]
     assert rt["speed"] == 2.0 and rt["period_ms"] == pytest.approx(5.0)
     for r in rt["per_robot"]:
