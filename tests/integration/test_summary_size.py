@@ -28,7 +28,9 @@ RESTARTS = 8
 
 @pytest.mark.timeout(2400)
 def test_eight_restarts_of_one_follower_give_a_small_summary(short_scenario, cosim):
-    run = cosim(short_scenario(duration=300.0), deadline=2.0, extra=("--startup-timeout", "120"))
+    # 600 s of sim time: at the 400 ticks/s of an idle machine the run lasts 150 s, which the eight
+    # restarts (each a replacement's start-up, its rejoin and 2 s of waits) must fit in
+    run = cosim(short_scenario(duration=600.0), deadline=2.0, extra=("--startup-timeout", "120"))
     replacements: list[subprocess.Popen] = []
 
     def rejoined(spy: Intruder) -> int:
