@@ -192,8 +192,10 @@ def test_plan_gives_the_world_its_realtime_flags():
 
 
 @pytest.mark.parametrize("argv, word", [
-    (["run", "paper", "--speed", "2"], "--speed needs --realtime"),
+    (["run", "paper", "--max-missed", "5"], "--max-missed needs --realtime"),
     (["run", "paper", "--realtime", "--engine", "inproc"], "--realtime runs the co-simulation"),
+    (["run", "paper", "--speed", "2", "--engine", "vectorized"], "--speed runs the co-simulation"),
+    (["run", "paper", "--speed", "5000"], "at most 1000"),
     (["run", "paper", "--realtime", "--speed", "0"], "--speed"),
     (["run", "paper", "--realtime", "--speed", "5000"], "at most 1000"),
     (["run", "paper", "--realtime", "--max-missed", "0"], "--max-missed"),

@@ -47,26 +47,35 @@ def _add_realtime(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="cosim: tick on the wall clock at dt / speed, waiting for nobody; a missing control is held (docs/network.md)")
     p.add_argument("--speed", type=positive_float("--speed"), default=None,
-                   help="with --realtime: simulated seconds per wall-clock second (default 1)")
+                   help="simulated seconds per wall-clock second: with --realtime the tick rate (default 1); without it "
+                        "a pace the lockstep never runs ahead of, same trajectory (default: as fast as the controls come)")
     p.add_argument("--max-missed", type=positive_int("--max-missed"), default=None, metavar="TICKS",
                    help="with --realtime: a robot from which no control arrives for this many consecutive ticks is dead "
                         "(default: --deadline's worth of ticks)")
 
 
-def realtime_settings(args: argparse.Namespace) -> dict[str, float | int] | None:
-    """{speed, max_missed} of --realtime, or None; UsageError for --speed or --max-missed alone."""
-    if not args.realtime:
-        for flag, value in (("--speed", args.speed), ("--max-missed", args.max_missed)):
-            if value is not None:
-                raise UsageError(f"{flag} needs --realtime")
-        return None
+def _speed(args: argparse.Namespace) -> float:
     speed = args.speed if args.speed is not None else 1.0
     if speed > MAX_SPEED:
         raise UsageError(f"--speed must be at most {MAX_SPEED:g}, got {speed:g}")
-    out: dict[str, float | int] = {"speed": speed}
+    return float(speed)
+
+
+def realtime_settings(args: argparse.Namespace) -> dict[str, float | int] | None:
+    """{speed, max_missed} of --realtime, or None; UsageError for --max-missed alone."""
+    if not args.realtime:
+        if args.max_missed is not None:
+            raise UsageError("--max-missed needs --realtime")
+        return None
+    out: dict[str, float | int] = {"speed": _speed(args)}
     if args.max_missed is not None:
         out["max_missed"] = args.max_missed
     return out
+
+
+def pace_setting(args: argparse.Namespace) -> float | None:
+    """--speed without --realtime: the pace of the lockstep (simulated seconds per wall-clock second at most), or None."""
+    return None if args.realtime or args.speed is None else _speed(args)
 
 
 ROLE_COMMANDS = ("world", "leader", "follower", "record", "ros2")
@@ -353,6 +362,8 @@ def role_config(args: argparse.Namespace) -> Any:
         extra["deadline"] = args.deadline
         extra["awaited"] = tuple(args.awaited)
         extra.update(realtime_settings(args) or {})
+        if (pace := pace_setting(args)) is not None:
+            extra["pace"] = pace
     if args.command == "record":
         extra.update(out=args.out, figures=not args.no_figures, mcap=not args.no_mcap)
     return RoleConfig(connection=conn, startup_timeout=args.startup_timeout, id=getattr(args, "id", 0), extra=extra)
@@ -418,8 +429,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ros2 = run_ros2_argv(args)
     realtime = realtime_settings(args)
     plant = run_plant_argv(args)
-    if realtime is not None and args.engine != "cosim":
-        raise UsageError(f"--realtime runs the co-simulation; the {args.engine} engine has no wall clock")
+    pace = pace_setting(args)
+    if (realtime is not None or pace is not None) and args.engine != "cosim":
+        flag = "--realtime" if realtime is not None else "--speed"
+        raise UsageError(f"{flag} runs the co-simulation; the {args.engine} engine has no wall clock")
     if args.engine == "cosim":
         from .launch.forkserver import available
         from .launch.local import check_capacity
@@ -448,7 +461,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code, summary = run_local(sc, out, run_id=args.run_id, listen=args.listen[0] if args.listen else None, deadline=args.deadline,
                                   startup_timeout=startup, zenoh_config=args.zenoh_config, figures=not args.no_figures,
                                   mcap=not args.no_record, progress=bar.update if show else None, viewer=viewer, ros2=ros2,
-                                  secure=args.secure, insecure=args.insecure, realtime=realtime, plant=plant, started_at=command_started(),
+                                  secure=args.secure, insecure=args.insecure, realtime=realtime, pace=pace, plant=plant,
+                                  started_at=command_started(),
                                   fork=not args.spawn, awaited=tuple(args.awaited),
                                   say=None if args.quiet else (lambda text: print(f"chatterfree run: {text}", file=sys.stderr, flush=True)))
     print_result(out, summary, code, sc.ticks)

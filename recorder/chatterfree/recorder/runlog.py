@@ -214,7 +214,7 @@ def run_summary(sc: Scenario, trace: Trace, builder: TraceBuilder, *, no_done: s
     s.update(outcome)
     world = builder.reports.get("world/0")
     if world is not None:
-        for key in ("wall_s", "ticks_per_s", "outages", "intrusions", "realtime", "plant"):
+        for key in ("wall_s", "ticks_per_s", "outages", "intrusions", "realtime", "pace", "plant"):
             if key in world.extra:
                 s[key] = world.extra[key]
     intrusions = list(s.get("intrusions") or [])

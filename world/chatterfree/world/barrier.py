@@ -6,7 +6,8 @@ taken (:meth:`TickBarrier.control`, :meth:`TickBarrier.reference`), whether the 
 (:meth:`TickBarrier.ready`), when it must be judged (:meth:`TickBarrier.due`) and what the
 judgement is (:meth:`TickBarrier.judge`). :class:`LockstepBarrier` is the lockstep's: a tick
 ends when every live robot's control and the next reference are in; a robot still missing
-at ``--deadline`` is out. The real-time barrier (``world/realtime.py``) ends each tick at its
+at ``--deadline`` is out. :class:`PacedLockstepBarrier` is the lockstep that never runs ahead
+of the wall clock (``--speed`` without ``--realtime``). The real-time barrier (``world/realtime.py``) ends each tick at its
 wall-clock boundary instead.
 """
 
@@ -22,7 +23,7 @@ from chatterfree.consensus.scenario import Scenario
 from chatterfree.runtime import ticks
 from chatterfree.transport import wire
 
-__all__ = ["Verdict", "Judgement", "TickBarrier", "LockstepBarrier", "LEADER_GRACE_S", "ABSENT_GRACE_S"]
+__all__ = ["Verdict", "Judgement", "TickBarrier", "LockstepBarrier", "PacedLockstepBarrier", "LEADER_GRACE_S", "ABSENT_GRACE_S"]
 
 LEADER_GRACE_S = 10.0  # a live leader that is late (a loaded machine) gets this much longer than a follower
 ABSENT_GRACE_S = 0.5  # after the world's own absence, the transport gets at least this long to deliver what is in flight
@@ -205,3 +206,51 @@ class LockstepBarrier(TickBarrier):
             self.credit -= grace
             self.tick_deadline = self.now() + grace
         return grace
+
+
+class PacedLockstepBarrier(LockstepBarrier):
+    """The lockstep at most ``speed`` simulated seconds per wall-clock second. Tick k has the
+    slot b_k .. b_{k+1} of one period h = dt / speed each, and a tick whose controls and next
+    reference are all in before b_{k+1} ends at b_{k+1}, not before. A tick that takes longer
+    ends when everything is in; if that is more than a period past its slot, the slots start
+    again from then (no racing to catch up).
+
+    What a tick waits for, what it refuses and who is out at the deadline are the lockstep's,
+    so a paced run gives the trajectory of an unpaced one, bit for bit; only the wall clock
+    differs. Useful when something outside the run acts on wall time: a fault script, a
+    person watching, a robot's own clock.
+    """
+
+    def __init__(self, sc: Scenario, deadline: float, now: Callable[[], float], *, speed: float, first_tick: int = 0,
+                 hats: list[tuple[float, float]] | None = None) -> None:
+        super().__init__(sc, deadline, now, first_tick=first_tick, hats=hats)
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.speed = speed
+        self.period = sc.dt / speed
+        self.earliest_end = -math.inf  # the end of the slot of the tick in progress
+        self.held_ticks = 0  # ticks that had everything in before their period was over
+
+    def open(self, k: int, alive: np.ndarray) -> None:
+        super().open(k, alive)
+        now, slot_end = self.now(), self.earliest_end + self.period
+        self.earliest_end = slot_end if slot_end > now else now + self.period
+
+    def complete(self) -> bool:
+        """Whether every input of the tick in progress is in (what the lockstep ends a tick on)."""
+        return super().ready()
+
+    def ready(self) -> bool:
+        return self.complete() and self.now() >= self.earliest_end
+
+    def due(self) -> float:
+        return self.earliest_end if self.complete() else super().due()
+
+    def judge(self, alive: np.ndarray) -> Judgement:
+        if self.complete():
+            self.held_ticks += 1
+            return Judgement([], then="close")  # its period is over
+        return super().judge(alive)
+
+    def report(self) -> dict[str, object]:
+        return {"pace": {"speed": self.speed, "period_ms": self.period * 1e3, "held_ticks": self.held_ticks}}

@@ -58,7 +58,7 @@ class RunEnd:
     def report(self, k: int, rejected: dict[str, int], dead: list[int], outages: list[dict[str, int]],
                intrusions: list[dict[str, object]], *parts: dict[str, object] | None) -> wire.Report:
         """The world's end-of-run report after ``k`` ticks; ``parts`` add the barrier's and the plant's."""
-        extra = {"wall_s": self.wall, "ticks": k, "ticks_per_s": k / self.wall if self.wall > 0 else 0.0, "dead": dead,
+        extra: dict[str, object] = {"wall_s": self.wall, "ticks": k, "ticks_per_s": k / self.wall if self.wall > 0 else None, "dead": dead,
                  "outages": outages, "intrusions": intrusions}
         for part in parts:
             extra.update(part or {})

@@ -30,6 +30,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import partial
 
 from chatterfree.consensus.resume import ResumePoint, ResumeRefused
 from chatterfree.consensus.scenario import Scenario
@@ -41,7 +42,7 @@ from chatterfree.runtime.say import say
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import Item, Link
 
-from .barrier import LockstepBarrier, TickBarrier
+from .barrier import LockstepBarrier, PacedLockstepBarrier, TickBarrier
 from .drive import Drive, Start
 from .ending import RunEnd
 from .links import Links
@@ -313,4 +314,7 @@ def build(cfg: RoleConfig, setup: RunSetup, out: Outbox, link: Link, *, barrier:
 
 
 def main(cfg: RoleConfig) -> int:
-    return run_process(cfg, build)
+    """``chatterfree world`` in lockstep; with ``pace`` (``--speed``) never ahead of the wall clock at that speed."""
+    pace = cfg.extra.get("pace")
+    barrier: BarrierFactory = LockstepBarrier if pace is None else partial(PacedLockstepBarrier, speed=float(str(pace)))
+    return run_process(cfg, partial(build, barrier=barrier))

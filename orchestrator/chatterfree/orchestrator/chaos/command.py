@@ -1,7 +1,8 @@
-"""``chatterfree chaos SCENARIO [--duration S] [--seed N] [--rate R] [--deadline D] [--out DIR]``.
+"""``chatterfree chaos SCENARIO [--duration S] [--seed N] [--rate R] [--deadline D] [--speed X] [--out DIR]``.
 
 Writes ``DIR/chaos.json`` (the parameters and the schedule) before the run starts, runs the
-co-simulation in ``DIR/run`` while :class:`~.execute.ChaosRun` applies the schedule, then
+co-simulation in ``DIR/run``, paced at ``--speed`` (the lockstep's pace, so that the
+schedule's ticks and the faults' wall-clock lengths agree), while :class:`~.execute.ChaosRun` applies the schedule, then
 replays the log (``chatterfree reproduce``), checks the invariants (:mod:`.verdict`), prints a
 verdict table and writes it, with what each action did, to ``DIR/verdict.json``. Exit 0 only
 if every invariant holds, 3 if one does not.
@@ -30,6 +31,7 @@ from .verdict import Evidence, Invariant, check_all
 __all__ = ["add_chaos_parser", "cmd_chaos", "MAX_DURATION_S"]
 
 MAX_DURATION_S = 3600.0
+MAX_SPEED = 100.0
 GONE_WAIT_S = 20.0
 
 
@@ -49,6 +51,9 @@ def add_chaos_parser(sub: Any) -> None:
     p.add_argument("--rate", type=float_in("--rate", 0.0, MAX_RATE), default=6.0,
                    help="faults per minute of sim time (default 6; every schedule holds one fault of each kind at least)")
     p.add_argument("--deadline", type=positive_float("--deadline"), default=2.0, help="seconds a tick waits for a control (default 2.0)")
+    p.add_argument("--speed", type=float_in("--speed", 0.0, MAX_SPEED, above_lo=True), default=1.0,
+                   help="the run's pace, simulated seconds per wall-clock second at most (default 1: a fault's wall-clock "
+                        "length is its length in sim time, and the schedule's faults fall where it put them)")
     p.add_argument("--startup-timeout", type=positive_float("--startup-timeout"), default=None,
                    help="seconds to wait for every process (default: as for run)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/chaos-<scenario>-<seed>-<time>)")
@@ -91,11 +96,12 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: cannot write: {exc.strerror or exc}") from None
     actions = make_schedule(args.seed, robots=sc.n, edges=list(sc.edge_list), ticks=sc.ticks, dt=sc.dt, rate=args.rate,
                             deadline=args.deadline)
-    params = {"scenario": sc.name, "duration": sc.duration, "seed": args.seed, "rate": args.rate, "deadline": args.deadline}
+    params = {"scenario": sc.name, "duration": sc.duration, "seed": args.seed, "rate": args.rate, "deadline": args.deadline,
+              "speed": args.speed}
     write_json(out / "chaos.json", {**params, "schedule": schedule_to_json(actions)})
     stops = sum(a.seconds for a in actions if a.kind in ("stop", "kill"))
-    timeout = max(300.0, sc.ticks / 20.0 + stops + 60.0 * math.ceil(len(actions) / 4))
-    startup = () if args.startup_timeout is None else ("--startup-timeout", repr(args.startup_timeout))
+    timeout = max(300.0, sc.duration / args.speed + sc.ticks / 20.0 + stops + 60.0 * math.ceil(len(actions) / 4))
+    startup = ("--speed", repr(args.speed)) + (() if args.startup_timeout is None else ("--startup-timeout", repr(args.startup_timeout)))
     chaos = ChaosRun(out / "scenario.toml", out, actions, ticks=sc.ticks, deadline=args.deadline, seed=args.seed, timeout=timeout,
                      flags=startup)
     print(f"chatterfree chaos: {sc.name}, {sc.duration:g} s, seed {args.seed}: {len(actions)} faults scheduled "

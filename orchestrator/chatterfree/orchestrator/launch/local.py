@@ -126,7 +126,8 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
               settings: dict[str, object] | None = None, viewer: tuple[str, ...] | None = None, secure: bool = False,
               insecure: bool = False, realtime: dict[str, float | int] | None = None, say: Callable[[str], None] | None = None,
               logs: str = "logs", ros2: tuple[str, ...] | None = None, plant: tuple[str, ...] | None = None,
-              started_at: float | None = None, fork: bool = True, awaited: tuple[str, ...] = ()) -> tuple[int, dict[str, Any]]:
+              started_at: float | None = None, fork: bool = True, awaited: tuple[str, ...] = (),
+              pace: float | None = None) -> tuple[int, dict[str, Any]]:
     """Run ``sc`` as a co-simulation of local processes; returns (exit code, summary). ``viewer``: the
     flags of a live viewer child (``chatterfree view``), or None for none; ``secure``: fresh
     credentials for this run, mutual TLS and access control; ``realtime``: the world's
@@ -137,7 +138,8 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
     command started (:func:`time.monotonic`), from which the start-up lines count (default: now);
     ``fork``: fork the role processes from a fork server (:mod:`.forkserver`) where the platform
     can, rather than spawn each (``--spawn`` says False); ``awaited``: observers started outside
-    the run whose token tick 0 waits for (``run --await``)."""
+    the run whose token tick 0 waits for (``run --await``); ``pace``: the lockstep's pace in
+    simulated seconds per wall-clock second at most (``--speed`` without ``--realtime``), or None."""
     run_id = run_id if run_id is not None else f"{''.join(c if c.isalnum() else '-' for c in sc.name)[:40]}-{secrets.token_hex(4)}"
     try:
         keys.validate_run_id(run_id)
@@ -170,7 +172,7 @@ def run_local(sc: Scenario, out: Path, *, run_id: str | None, listen: str | None
         services = plan(sc.origin, sc.n, run=run_id, connect=endpoint, out=str(out), router="world", listen=listen,
                         startup_timeout=startup_timeout, deadline=deadline, zenoh_config=zenoh_config, figures=figures, mcap=mcap,
                         viewer=viewer, secure=str(creds) if creds else None, insecure=insecure, realtime=realtime, ros2=ros2,
-                        plant=plant, awaited=awaited)
+                        plant=plant, awaited=awaited, pace=pace)
         report = StartupReport(services, say, time.monotonic() if started_at is None else started_at)
         swarm = Swarm(out / logs, env=child_env(sc), fork=fork, say=say)
         # the world first: it is the run's router, and every other child's start-up window

@@ -76,15 +76,16 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
          figures: bool = True, mcap: bool = True, serve_extra: tuple[str, ...] = (),
          viewer: tuple[str, ...] | None = None, secure: str | None = None, insecure: bool = False,
          realtime: dict[str, float | int] | None = None, ros2: tuple[str, ...] | None = None,
-         plant: tuple[str, ...] | None = None, awaited: tuple[str, ...] = ()) -> list[Service]:
+         plant: tuple[str, ...] | None = None, awaited: tuple[str, ...] = (), pace: float | None = None) -> list[Service]:
     """Every process of a run of ``n`` followers; ``scenario`` is what ``serve`` loads.
 
     ``viewer``: the flags of a live viewer (``chatterfree view``), or None for no viewer;
     ``secure``: the root of the run's credentials as the processes see it; ``realtime``:
     ``{"speed": X[, "max_missed": N]}`` for a world that ticks on the wall clock, or None;
     ``ros2``: the flags of a ROS 2 bridge (``chatterfree ros2``), or None for none; ``plant``: the
-    ``awaited``: observers started outside the run (``viewer``, ``ros2``) whose token tick 0 waits for.
-    world's plant flags (``--plant ros2 ...``), or None for the built-in integrator.
+    world's plant flags (``--plant ros2 ...``), or None for the built-in integrator; ``awaited``:
+    observers started outside the run (``viewer``, ``ros2``) whose token tick 0 waits for;
+    ``pace``: the lockstep world's pace (``--speed`` without ``--realtime``), or None.
     """
     if router not in ("serve", "world"):
         raise ValueError(f"router must be 'serve' or 'world', got {router!r}")
@@ -99,6 +100,10 @@ def plan(scenario: str, n: int, *, run: str, connect: str, out: str, router: str
         timing += ("--realtime", "--speed", _fmt(float(realtime["speed"])))
         if realtime.get("max_missed") is not None:
             timing += ("--max-missed", str(int(realtime["max_missed"])))
+    if pace is not None:
+        if realtime is not None:
+            raise ValueError("pace is the lockstep's; a real-time world has its speed")
+        timing += ("--speed", _fmt(pace))
     timing += plant or ()
     exposed = ("--insecure",) if insecure else ()
     services: list[Service] = []
