@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from support.swarm import CosimRun, write_short_scenario
+from support.swarm import cosim as cosim_to_end
 
 
 @pytest.fixture
@@ -32,3 +33,20 @@ def cosim(tmp_path):
     yield start
     for r in runs:
         r.kill_everything()
+
+
+@pytest.fixture(scope="session")
+def builtin_run(tmp_path_factory):
+    """Factory: ``builtin_run(name)`` -> (exit code, summary, out dir) of the full built-in
+    scenario ``name`` co-simulated to its end with its MCAP log and figures, once per session.
+    The tests that share a run only read its directory; each asserts what it needs of it."""
+    runs: dict[str, tuple[int, dict, object]] = {}
+
+    def get(name: str):
+        if name not in runs:
+            out = tmp_path_factory.mktemp(f"builtin-{name}") / "run"
+            code, summary = cosim_to_end(name, out, timeout=900)
+            runs[name] = (code, summary, out)
+        return runs[name]
+
+    return get

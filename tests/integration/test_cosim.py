@@ -19,10 +19,13 @@ from support.swarm import cosim, inproc, run_cli, run_processes, start_run
 pytestmark = pytest.mark.integration
 
 
+SHARED = ("paper", "paper-switching")  # full runs other tests read too: co-simulated once, with their log and figures
+
+
 @pytest.mark.parametrize("name", builtin_names())
-def test_cosim_hash_equals_inproc(name, tmp_path):
+def test_cosim_hash_equals_inproc(name, tmp_path, builtin_run):
     ref = inproc(name, tmp_path / "inproc")
-    code, s = cosim(name, tmp_path / "cosim", "--no-figures", "--no-record")
+    code, s = builtin_run(name)[:2] if name in SHARED else cosim(name, tmp_path / "cosim", "--no-figures", "--no-record")
     assert s["completed"], s.get("end_reason")
     assert s["missed_controls"]["count"] == 0
     assert s["trajectory_sha256"] == ref["trajectory_sha256"]
@@ -81,12 +84,9 @@ def test_one_os_process_per_robot_and_no_leftovers(tmp_path):
         sock.bind((host, int(port)))  # the port is free again
 
 
-def test_summarize_equals_live_summary(tmp_path):
-    for name in ("paper", "paper-switching"):
-        if name not in builtin_names():
-            pytest.skip(f"{name} not built in")
-        out = tmp_path / name
-        code, live = cosim(name, out)
+def test_summarize_equals_live_summary(builtin_run):
+    for name in SHARED:
+        code, live, out = builtin_run(name)
         assert code == 0
         r = run_cli(["summarize", str(out / "run.mcap")])
         assert r.returncode == 0, r.stderr

@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 
 from chatterfree.orchestrator.observe import Observer
 from chatterfree.transport import wire
-from support.swarm import cosim, run_cli, start_run
+from support.swarm import run_cli, start_run
 
 pytestmark = pytest.mark.integration
 
@@ -66,9 +66,8 @@ def test_isolate_robot_3_by_command_then_recover(tmp_path):
     assert any(e.type == "inject_refused" for e in events)
 
 
-def test_run_log_holds_every_tick(tmp_path):
-    out = tmp_path / "sw"
-    code, s = cosim("paper-switching", out, "--no-figures")
+def test_run_log_holds_every_tick(builtin_run, tmp_path):
+    code, s, out = builtin_run("paper-switching")
     assert code == 0
     n, ticks = 4, s["ticks"]
     counts: dict[str, int] = {}

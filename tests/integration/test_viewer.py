@@ -31,7 +31,6 @@ from chatterfree.consensus.metrics import formation_errors
 from chatterfree.drawing import style
 from chatterfree.drawing.foxglove import channel_schemas
 from chatterfree.drawing.layout import series_paths
-from chatterfree.orchestrator.launch.harness import run_cosim
 from chatterfree.recorder.runlog import load_run
 from chatterfree.transport.session import free_tcp_endpoint
 from support.procs import chatterfree_cmd
@@ -50,12 +49,10 @@ SERIES = {"/series/error/max", *(f"/series/{s}/robot_{i}" for s in ("error", "v"
 
 
 @pytest.fixture(scope="module")
-def paper(tmp_path_factory):
-    """The full `paper` scenario, co-simulated once for the module: (run dir, loaded run)."""
-    out = tmp_path_factory.mktemp("paper") / "run"
-    # a long control deadline: a loaded machine must not turn the run into a degraded one
-    r = run_cosim("paper", out, "--quiet", "--no-figures", "--deadline", "30", timeout=900)
-    assert r.exit_code == 0, r.stdout + r.stderr
+def paper(builtin_run):
+    """The full `paper` scenario's co-simulation of the session: (run dir, loaded run)."""
+    code, _summary, out = builtin_run("paper")
+    assert code == 0
     return out, load_run(out / "run.mcap")
 
 
