@@ -194,6 +194,7 @@ def test_a_formation_that_does_not_settle_breaks_converges_unless_the_graph_forb
     (["chaos", "nosuch"], "nosuch"), (["chaos", "paper", "--duration", "0"], "--duration"),
     (["chaos", "paper", "--duration", "1e9"], "--duration"), (["chaos", "paper", "--rate", "-1"], "--rate"),
     (["chaos", "paper", "--rate", "nan"], "--rate"), (["chaos", "paper", "--seed", "x"], "--seed"),
+    (["chaos", "paper", "--speed", "0"], "--speed"), (["chaos", "paper", "--speed", "1e3"], "--speed"),
     (["reproduce", "/nonexistent/run"], "no such directory")])
 def test_bad_input_is_one_line_and_exit_2(argv, what, capsys):
     try:
