@@ -210,6 +210,40 @@ def test_world_process_exit_then_rejoin_at_the_next_tick():
     assert 2 not in w.barrier.waiting
 
 
+def test_a_replacements_control_before_its_token_is_held_not_an_intrusion():
+    """A control and its author's token travel on different paths: the replacement's first
+    control can come while robot 2 has no controller. It is held, and judged once the token is
+    in (a control of a dead robot: it rejoins at the next tick); nothing is an intrusion."""
+    sc = short()
+    w, out, _ = started_world(sc)
+    w.handle(token("follower", 2, "d2", present=False))
+    w.handle(item("control", keys.control(RUN, 2), wire.control(0, 2, (0.0, 0.0)), "e2"))  # before e2's token
+    assert not out.events("intrusion") and not w.rejected.as_dict()
+    w.handle(token("follower", 2, "e2"))
+    assert not out.events("intrusion") and w.rejected.as_dict() == {"dead_robot": 1}
+    for i in (1, 3, 4):
+        w.handle(control(i, 0))
+    w.handle(item("leader", keys.leader(RUN), leader_ref(sc, 1), "b0"))
+    assert [e.detail for e in out.events("rejoined")] == [{"robot": 2, "from_tick": 0, "to_tick": 1}]
+
+
+def test_a_control_from_a_session_that_never_announces_itself_is_an_intrusion_by_the_end():
+    sc = short(duration=0.02)
+    w, out, _ = started_world(sc)
+    w.handle(token("follower", 2, "d2", present=False))
+    w.handle(item("control", keys.control(RUN, 2), wire.control(0, 2, (9.0, 0.0)), "ee"))  # held: robot 2 has no controller
+    assert not out.events("intrusion")
+    for k in range(sc.ticks):
+        for i in (1, 3, 4):
+            w.handle(control(i, k))
+        w.handle(item("leader", keys.leader(RUN), leader_ref(sc, k + 1), "b0"))
+    assert w.reason == "completed"
+    (intr,) = out.events("intrusion")
+    assert intr.detail["key"] == "control/2" and intr.detail["source"] == "ee"
+    assert w.rejected.as_dict() == {"not_from_controller": 1}
+    assert all(a.u[1] == (0.0, 0.0) for a in out.of(wire.Applied))
+
+
 def test_world_reports_a_second_live_controller_and_samples_on_its_own_keys():
     sc = short()
     w, out, _ = started_world(sc)

@@ -107,6 +107,8 @@ class World(Role):
             return
         for msg, item in change.released:
             self.on_leader(msg, item)
+        for control, item in change.controls:
+            self.on_control(control, item)
         if self.reason:
             self.maybe_leave()  # the run is over: who leaves now is no fault
             return
@@ -127,7 +129,10 @@ class World(Role):
         if self.members.own_control.get(item.key) != i:
             self.rejected.count("id_key_mismatch")
             return
-        verdict = self.barrier.control(msg, mine=self.members.controls(i, item.source), alive=bool(self.alive[i - 1]))
+        mine = self.members.controls(i, item.source)
+        if not mine and not self.reason and self.members.hold_control(msg, item):
+            return  # robot i has no controller yet: judged once a token for it arrives
+        verdict = self.barrier.control(msg, mine=mine, alive=bool(self.alive[i - 1]))
         if verdict.rejoin:
             self.members.rejoining.add(i)
         if verdict.intrusion is not None:
@@ -243,6 +248,9 @@ class World(Role):
         if self.finished or self.reason:
             return
         k = max(self.k, 0)
+        for _control, item in self.members.never_vouched():
+            self.rejected.count("not_from_controller")
+            self.intrusions.count(item.key, item.source, "control from a session that never announced itself as the robot's controller")
         if reason == "completed":
             self.drive.final(k)
         self.drive.stop(reason)

@@ -4,7 +4,10 @@ The sessions behind every role's liveliness tokens, the one session that control
 robot, which robots are alive, since when a dead one is out, and which ones rejoin at the
 next tick. A robot is out when its controller's token goes, when it misses a deadline, or
 when the plant cannot drive it; a controller that announces itself (or sends a control) for
-a dead robot is readmitted at the next tick. Observers started with the run (a viewer, the
+a dead robot is readmitted at the next tick. A control and its author's token travel on
+different paths: a control for a robot that has no controller at that moment (its old one
+gone, its replacement's token not yet in) is held until a token for that robot arrives, then
+judged; one never vouched for is an intrusion at the end of the run. Observers started with the run (a viewer, the
 ROS 2 bridge) are awaited before tick 0, so that they see the whole run; their leaving later
 changes nothing. The loss of the leader or the recorder ends the
 run, believed a moment after its token goes (a signal to the whole run reaches every process
@@ -23,21 +26,24 @@ from chatterfree.runtime.say import say
 from chatterfree.transport import keys, wire
 from chatterfree.transport.link import Item
 
-__all__ = ["Membership", "Change", "CORE_LOST_GRACE_S", "MAX_UNVOUCHED_REFS"]
+__all__ = ["Membership", "Change", "CORE_LOST_GRACE_S", "MAX_UNVOUCHED_REFS", "MAX_UNVOUCHED_CONTROLS"]
 
 CORE_LOST_GRACE_S = 0.3
 MAX_UNVOUCHED_REFS = 64  # leader references held until the leader's token is seen
+MAX_UNVOUCHED_CONTROLS = 64  # controls for robots without a controller, held until a token for the robot is seen
 Who = tuple[str, int]  # (role, id)
 EventSink = Callable[[str, str, dict[str, object]], None]  # (type, level, detail)
 
 
 class Change(NamedTuple):
     """What a token change did: whose it was, the references its arrival vouched for (the
-    leader's), and the robot whose controller it took away."""
+    leader's), the robot whose controller it took away, and the controls held for the robot
+    whose token it was (to be judged now)."""
 
     role: str
     released: list[tuple[wire.LeaderRef, Item]]
     exited: int | None
+    controls: list[tuple[wire.Control, Item]]
 
 
 class Membership:
@@ -57,6 +63,7 @@ class Membership:
         self.faulted = False
         self.core_lost: tuple[str, float] | None = None  # (reason, when to believe it)
         self.unvouched: Held[tuple[wire.LeaderRef, Item]] = Held(MAX_UNVOUCHED_REFS)
+        self.unvouched_controls: dict[int, Held[tuple[wire.Control, Item]]] = {}  # robot -> controls held for it
 
     # ------------------------------------------------------------------ tokens
     def on_token(self, key: str, present: bool, k: int, *, over: bool) -> Change | None:
@@ -70,13 +77,16 @@ class Membership:
         (sessions.add if present else sessions.discard)(zid)
         released = self.unvouched.release() if role == "leader" and present else []
         exited = None
+        controls: list[tuple[wire.Control, Item]] = []
         if over:
             pass
         elif role == "follower" and 1 <= rid <= self.n:
             exited = rid if self.follower_token(rid, zid, present, k) else None
+            if present and rid in self.unvouched_controls:
+                controls = self.unvouched_controls.pop(rid).release()
         elif role in ("leader", "record") and not present and k >= 0 and not sessions:
             self.core_lost = (f"{'recorder' if role == 'record' else role}_lost", self.now() + CORE_LOST_GRACE_S)
-        return Change(role, released, exited)
+        return Change(role, released, exited, controls)
 
     def follower_token(self, i: int, zid: str, present: bool, k: int) -> bool:
         """Follower i's token came or went; True when the robot's controller is gone (it is out)."""
@@ -110,6 +120,22 @@ class Membership:
     def controls(self, i: int, source: str | None) -> bool:
         """Whether ``source`` is the session that controls robot i."""
         return source is not None and source == self.controller.get(i)
+
+    def hold_control(self, msg: wire.Control, item: Item) -> bool:
+        """Hold a control from a session that is not robot i's controller while robot i has none
+        (its replacement's token may come a moment after its first control); False when it has
+        one, or when the buffer is full: then the control is judged now."""
+        i = msg.id
+        if self.controller.get(i) is not None or item.source is None:
+            return False
+        held = self.unvouched_controls.setdefault(i, Held(MAX_UNVOUCHED_CONTROLS))
+        return held.hold((msg, item))
+
+    def never_vouched(self) -> list[tuple[wire.Control, Item]]:
+        """The controls still held (no token for their robot ever came), oldest first per robot."""
+        out = [entry for i in sorted(self.unvouched_controls) for entry in self.unvouched_controls[i].release()]
+        self.unvouched_controls.clear()
+        return out
 
     def missing(self) -> list[str]:
         """The expected processes without a live token, as ``role/id``."""
