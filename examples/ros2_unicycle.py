@@ -25,6 +25,8 @@ import struct
 import sys
 import threading
 import time
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np  # rosbags' own dependency: its messages hold arrays as numpy arrays
 import zenoh
@@ -33,6 +35,14 @@ from rosbags.typesys import Stores, get_typestore
 STORES = {"jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED, "rolling": Stores.ROS2_LYRICAL, "humble": Stores.ROS2_HUMBLE}
 ODOM, TWIST = "nav_msgs/msg/Odometry", "geometry_msgs/msg/Twist"
 ZEROS = np.zeros(36)
+
+
+@dataclass
+class Latest:
+    """The newest command received, and when (time.monotonic); shared with the callback under a lock."""
+
+    twist: tuple[float, float] = (0.0, 0.0)
+    at: float | None = None
 
 
 def dds(msgtype: str) -> str:  # nav_msgs/msg/Odometry -> nav_msgs::msg::dds_::Odometry_
@@ -80,7 +90,7 @@ def main() -> int:
     gid = hashlib.blake2b(odom_token.encode(), digest_size=16).digest()
 
     lock = threading.Lock()
-    latest: dict[str, object] = {"twist": (0.0, 0.0), "at": None}
+    latest = Latest()
     counts = {"twists": 0, "odometry": 0}
     rejected: dict[str, int] = {}
 
@@ -90,7 +100,7 @@ def main() -> int:
         why = "no_attachment" if not raw else "attachment_size" if len(raw) < 33 or raw[16] != 16 else None
         if why is None:
             try:
-                msg = store.deserialize_cdr(sample.payload.to_bytes(), TWIST)
+                msg: Any = store.deserialize_cdr(sample.payload.to_bytes(), TWIST)
                 v, w = float(msg.linear.x), float(msg.angular.z)
                 why = None if math.isfinite(v) and math.isfinite(w) else "not_finite"
             except Exception:  # noqa: BLE001 - a foreign payload on our key
@@ -99,7 +109,7 @@ def main() -> int:
             if why is not None:
                 rejected[why] = rejected.get(why, 0) + 1
                 return
-            latest["twist"], latest["at"] = (v, w), time.monotonic()
+            latest.twist, latest.at = (v, w), time.monotonic()
             counts["twists"] += 1
 
     tokens = [session.liveliness().declare_token(t) for t in (node, odom_token, cmd_token)]
@@ -143,8 +153,8 @@ def run(args, store, session, pub, pose, lock, latest, counts, rejected, gid, ns
             y += v * dt * math.sin(theta)
         theta += w * dt
         with lock:
-            fresh = latest["at"] is not None and now - latest["at"] <= args.timeout  # type: ignore[operator]
-            v, w = latest["twist"] if fresh else (0.0, 0.0)  # type: ignore[misc]
+            fresh = latest.at is not None and now - latest.at <= args.timeout
+            v, w = latest.twist if fresh else (0.0, 0.0)
         stamp_ns = time.time_ns()
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         msg = T[ODOM](
@@ -161,7 +171,7 @@ def run(args, store, session, pub, pose, lock, latest, counts, rejected, gid, ns
         next_at += period
         time.sleep(max(0.0, next_at - time.monotonic()))
     with lock:
-        v_last, w_last = latest["twist"]  # type: ignore[misc]
+        v_last, w_last = latest.twist
         line = (f"ros2_unicycle {ns[1:]}: received {counts['twists']} twists (last v={v_last:g} omega={w_last:g}), published "
                 f"{counts['odometry']} odometry, final pose {x:.6f},{y:.6f},{theta:.6f}, rejected {dict(sorted(rejected.items()))}")
     print(line, flush=True)

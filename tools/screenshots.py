@@ -72,8 +72,10 @@ class HeadlessViewer:
         if timeline is not None:
             if duration is not None:
                 self.client.set_time(timeline, duration=duration, play_state="paused")
-            else:
+            elif timestamp is not None:
                 self.client.set_time(timeline, timestamp=timestamp, play_state="paused")
+            else:
+                self.client.set_time(timeline, play_state="paused")
         time.sleep(2.0)  # let the software renderer paint the new time
         self.client.save_screenshot(str(out.resolve()))
         print(f"wrote {out}", flush=True)
