@@ -121,6 +121,12 @@ class OdometryEncoder:
              angular: Sequence[float]) -> bytes:
         return self._s.pack(ENCAPSULATION, sec, nanosec, *self._strings, *position, *orientation, *linear, *angular)
 
+    def planar(self, sec: int, nanosec: int, x: float, y: float, qz: float, qw: float, v: float, omega: float) -> bytes:
+        """A body in the plane: position (x, y, 0), the yaw quaternion (0, 0, qz, qw), the twist
+        linear.x = v, angular.z = omega (the same bytes as :meth:`pack`, without its tuples)."""
+        f, fb, c, cb = self._strings
+        return self._s.pack(ENCAPSULATION, sec, nanosec, f, fb, c, cb, x, y, 0.0, 0.0, 0.0, qz, qw, v, 0.0, 0.0, 0.0, 0.0, omega)
+
 
 class TFEncoder:
     """tf2_msgs/msg/TFMessage of a fixed list of (parent, child) frames, all stamped alike."""
@@ -145,6 +151,19 @@ class TFEncoder:
         args: list[object] = [ENCAPSULATION, self.count]
         for strings, tr in zip(self._strings, transforms):
             args += (sec, nanosec, *strings, *tr)
+        return self._s.pack(*args)
+
+    def planar(self, sec: int, nanosec: int, bodies: Sequence[tuple[float, float, float, float]]) -> bytes:
+        """The frames taken in pairs, (world, odom) then (odom, base_link) of one body each: the
+        first of a pair is the identity, the second the body at (x, y, 0) turned by the yaw
+        quaternion (0, 0, qz, qw), from ``bodies`` = (x, y, qz, qw) each (the bytes of :meth:`pack`)."""
+        if 2 * len(bodies) != self.count:
+            raise ValueError(f"{self.count // 2} bodies expected, got {len(bodies)}")
+        args: list[object] = [ENCAPSULATION, self.count]
+        strings = self._strings
+        for i, (x, y, qz, qw) in enumerate(bodies):
+            args += (sec, nanosec, *strings[2 * i], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+                     sec, nanosec, *strings[2 * i + 1], x, y, 0.0, 0.0, 0.0, qz, qw)
         return self._s.pack(*args)
 
 

@@ -43,7 +43,6 @@ CLOCK = "rosgraph_msgs/msg/Clock"
 TWIST = "geometry_msgs/msg/Twist"
 WORLD_FRAME = "map"
 LEADER_NAMESPACE = "/leader"
-_IDENTITY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 #: depths as the usual ROS 2 publishers of these topics use them (tf2's broadcaster keeps 100)
 ODOM_QOS = Qos(depth=10)
@@ -108,25 +107,37 @@ class RunTopics:
         """The messages of one tick: poses (x, y, theta) of the n robots, the leader's
         (x0, y0, theta0, v0, omega0), the applied (v, omega) of each robot or None (zero twists,
         no cmd_vel)."""
-        if len(poses) != self.n or (applied is not None and len(applied) != self.n):
-            raise ValueError(f"{self.n} robots expected")
+        return list(zip(self.topics(cmd_vel=cmd_vel), self.payloads(t_ns, poses, leader, applied, cmd_vel=cmd_vel)))
+
+    def payloads(self, t_ns: int, poses: Sequence[Sequence[float]], leader: Sequence[float],
+                 applied: Sequence[Sequence[float]] | None, *, cmd_vel: bool | None = None) -> list[bytes]:
+        """The CDR of the messages of :meth:`tick` alone, in the order of :meth:`topics` (the
+        cmd_vel ones, last, only with ``applied``): what a mirror puts on its publishers each tick."""
+        n = self.n
+        if len(poses) != n or (applied is not None and len(applied) != n):
+            raise ValueError(f"{n} robots expected")
         sec, nsec = stamp(t_ns)
-        out: list[tuple[Topic, bytes]] = [(self.clock, self._clock.pack(sec, nsec))]
-        transforms: list[Sequence[float]] = []
-        odoms: list[tuple[Topic, bytes]] = []
-        zero = (0.0, 0.0, 0.0)
-        for i in range(self.n):
-            x, y, theta = poses[i][0], poses[i][1], poses[i][2]
-            q = yaw_quaternion(theta)
-            v, w = (applied[i][0], applied[i][1]) if applied is not None else (0.0, 0.0)
-            odoms.append((self.odom[i], self._odom[i].pack(sec, nsec, (x, y, 0.0), q, (v, 0.0, 0.0), (0.0, 0.0, w))))
-            transforms += [_IDENTITY, (x, y, 0.0, *q)]
-        lx, ly, lth, lv, lw = leader[0], leader[1], leader[2], leader[3], leader[4]
-        lq = yaw_quaternion(lth)
-        transforms += [_IDENTITY, (lx, ly, 0.0, *lq)]
-        out.append((self.tf, self._tf.pack(sec, nsec, transforms)))
-        out += odoms
-        out.append((self.leader, self._odom[self.n].pack(sec, nsec, (lx, ly, 0.0), lq, (lv, 0.0, 0.0), zero[:2] + (lw,))))
+        sin, cos = math.sin, math.cos
+        odom = self._odom
+        out = [self._clock.pack(sec, nsec), b""]  # the tf's place, packed once every body is known
+        bodies: list[tuple[float, float, float, float]] = []
+        for i in range(n):
+            p = poses[i]
+            x, y, half = p[0], p[1], 0.5 * p[2]  # yaw_quaternion, inline
+            qz, qw = sin(half), cos(half)
+            if applied is None:
+                v = w = 0.0
+            else:
+                u = applied[i]
+                v, w = u[0], u[1]
+            out.append(odom[i].planar(sec, nsec, x, y, qz, qw, v, w))
+            bodies.append((x, y, qz, qw))
+        lx, ly, half = leader[0], leader[1], 0.5 * leader[2]
+        qz, qw = sin(half), cos(half)
+        out.append(odom[n].planar(sec, nsec, lx, ly, qz, qw, leader[3], leader[4]))
+        bodies.append((lx, ly, qz, qw))
+        out[1] = self._tf.planar(sec, nsec, bodies)
         if applied is not None and (self.cmd_vel if cmd_vel is None else cmd_vel):
-            out += [(self.cmd_vel_topics[i], self._twist.planar(applied[i][0], applied[i][1])) for i in range(self.n)]
+            twist = self._twist.planar
+            out += [twist(u[0], u[1]) for u in applied]
         return out
