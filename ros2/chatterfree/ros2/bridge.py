@@ -80,7 +80,7 @@ class BridgeStats:
     last_tick: int | None = None
     dropped: int = 0  # ticks between the first and the last published that were never published
     final: bool = False  # the run's final poses were published
-    cpu_s: float = 0.0  # CPU of this process spent publishing the ticks (encode, put)
+    cpu_s: float = 0.0  # CPU of the bridge's thread spent publishing the ticks (encode, put)
     started: float = field(default_factory=time.process_time)
 
     def line(self, rejected: dict[str, int]) -> str:
@@ -104,10 +104,11 @@ class Bridge(Role):
     role = "ros2"
 
     def __init__(self, cfg: BridgeConfig, sc: Scenario, ros: RosOut, *, now: Callable[[], float] = time.monotonic,
-                 cpu: Callable[[], float] = time.process_time) -> None:
+                 cpu: Callable[[], float] = time.thread_time) -> None:
         super().__init__(_ReadOnly(), wire.Ctx(robots=sc.n, edges=len(sc.edge_list)), now)
         self.cfg, self.sc, self.ros = cfg, sc, ros
         self.topics = RunTopics(sc.n, cfg.namespace, cmd_vel=cfg.cmd_vel)
+        self._tick_topics = self.topics.topics()  # in the order of RunTopics.payloads
         self.dt_ns = sc.dt * 1e9
         self.stats = BridgeStats()
         self.world = WorldWatch(cfg.run, sc.ticks, now)
@@ -157,26 +158,38 @@ class Bridge(Role):
 
     def on_clock(self, msg: wire.Clock, item: Item) -> None:
         if self._admit("clock", msg, item, self.clock_guard):
-            self._clocks[msg.k] = msg
-            self._pair(msg.k)
+            k = msg.k
+            applied = self._applied.pop(k, None)
+            if applied is None:
+                self._hold(self._clocks, k, msg)
+            else:
+                self._pair(k, msg, applied)
 
     def on_applied(self, msg: wire.Applied, item: Item) -> None:
         if self._admit("applied", msg, item, self.applied_guard):
-            self._applied[msg.k] = msg
-            self._pair(msg.k)
+            k = msg.k
+            clock = self._clocks.pop(k, None)
+            if clock is None:
+                self._hold(self._applied, k, msg)
+            else:
+                self._pair(k, clock, msg)
 
-    def _pair(self, k: int) -> None:
-        clock, applied = self._clocks.get(k), self._applied.get(k)
-        if clock is None or applied is None:
-            for pending in (self._clocks, self._applied):  # a tick whose other half the ring lost never pairs
-                while len(pending) > RING:
-                    pending.pop(min(pending))
-            return
+    @staticmethod
+    def _hold(pending: dict[int, wire.Clock] | dict[int, wire.Applied], k: int, msg: wire.Clock | wire.Applied) -> None:
+        """Keep one half of tick k until the other comes; a tick whose other half the ring lost never pairs."""
+        pending[k] = msg  # type: ignore[assignment]
+        while len(pending) > RING:
+            pending.pop(min(pending))
+
+    def _pair(self, k: int, clock: wire.Clock, applied: wire.Applied) -> None:
+        """Both halves of tick k are in: publish it; the halves held of older ticks never pair now."""
         self._publish(k, clock.poses, clock.leader, applied.u)
         for pending in (self._clocks, self._applied):
-            for old in [j for j in pending if j <= k]:
-                del pending[old]
-        self._maybe_end()
+            if pending:
+                for old in [j for j in pending if j <= k]:
+                    del pending[old]
+        if self.done is not None:
+            self._maybe_end()
 
     def on_done(self, msg: wire.Done, item: Item) -> None:
         """The run is over: publish its final poses once the ticks still queued before it are out
@@ -219,8 +232,9 @@ class Bridge(Role):
         else:
             s.dropped += k - s.last_tick - 1
         s.last_tick = k
-        for topic, payload in self.topics.tick(round(k * self.dt_ns), poses, leader, u):
-            self.ros.publish(topic, payload)
+        publish = self.ros.publish
+        for topic, payload in zip(self._tick_topics, self.topics.payloads(round(k * self.dt_ns), poses, leader, u)):
+            publish(topic, payload)
         s.published += 1
         s.cpu_s += self._cpu() - t0
         if self.done is not None:
