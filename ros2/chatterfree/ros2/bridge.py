@@ -8,7 +8,9 @@ format (keys, liveliness tokens, attachments) or the DDS bridge's.
 
 It never makes the lockstep wait: the world publishes its per-tick keys with DROP congestion
 control, and this role reads them on ring channels of :data:`RING` samples (a mirror that keeps
-up gets every tick; one that falls behind loses the oldest, which are counted as dropped). A
+up gets every tick; one that falls behind loses the oldest, which are counted as dropped). It
+takes them in batches (:attr:`Bridge.PACE_S`): a tick goes out at most 20 ms after it came, and
+the bridge's thread wakes once for all the ticks of that time rather than once for each. A
 bridge that joins late first gets the ticks the world still keeps in its cache. Tick k is
 published once its clock (the poses p_k) and its applied (the twist u_k) are both there; the
 run's final poses (tick K, from ``done``) are always published, after the ticks it still holds.
@@ -102,6 +104,9 @@ class _ReadOnly:
 
 class Bridge(Role):
     role = "ros2"
+    #: the ticks that came in meanwhile are published every 20 ms, not one wake-up per tick: at 250
+    #: ticks/s a wake-up for five (the bridge's CPU per tick about a third lower, docs/performance.md)
+    PACE_S = 0.02
 
     def __init__(self, cfg: BridgeConfig, sc: Scenario, ros: RosOut, *, now: Callable[[], float] = time.monotonic,
                  cpu: Callable[[], float] = time.thread_time) -> None:

@@ -9,6 +9,7 @@ from a :class:`~chatterfree.transport.link.Link` in a process.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections.abc import Callable
@@ -22,12 +23,13 @@ from . import exits
 from .held import Held
 from .rejections import Rejections
 
-__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "PUT", "DELETE", "DEFER", "ABSENT_AFTER_S"]
+__all__ = ["Sub", "Outbox", "NOWHERE", "Role", "run", "paced", "PUT", "DELETE", "DEFER", "ABSENT_AFTER_S", "NAP_S"]
 
 DEFER = "defer"  # Role.screen: not yet known whether to take it (kept until redo_deferred)
 #: a deadline the loop notices this long after it fell: the process was not running meanwhile
 #: (SIGSTOP, a paused VM, a scheduling stall), it was not merely waiting
 ABSENT_AFTER_S = 0.1
+NAP_S = 0.05  # a paced role looks at its stop flag at least this often while it rests between batches
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,9 @@ class Role:
     #: a role without a watchdog behind its stop (a tool's watch) looks at the stop flag at least
     #: this often: a wait on the Link returns only with an item or at its deadline
     LOOK_S: ClassVar[float | None] = None
+    #: a role that needs no sample at once (a mirror) takes its inputs in batches, waking for
+    #: them at most this often (:func:`paced`): fewer wake-ups, each with more to do
+    PACE_S: ClassVar[float | None] = None
 
     def __init__(self, out: Outbox, ctx: wire.Ctx, now: Callable[[], float] = time.monotonic) -> None:
         self.out = out
@@ -200,8 +205,11 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
         take_all: Callable[[str], list[Item]], stop: Callable[[], bool]) -> int:
     """The loop every role process runs: take the next item and hand it to the role; at the
     role's deadline, first hand it everything that has arrived, then let it judge. A deadline
-    noticed more than ABSENT_AFTER_S late tells the role it was absent (:meth:`Role.absent`)."""
+    noticed more than ABSENT_AFTER_S late tells the role it was absent (:meth:`Role.absent`).
+    A role with :attr:`Role.PACE_S` takes what has arrived in batches (:func:`paced`)."""
     stopping = False
+    if role.PACE_S is not None:
+        recv = paced(recv, drain, role.PACE_S, stop)
     while not role.finished:
         if stop() and not stopping:
             stopping = True
@@ -227,3 +235,36 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
                 role.handle(queued)
         role.flush()
     return role.exit_code
+
+
+
+def paced(recv: Callable[[str | None, float | None], Item | None], drain: Callable[[], list[Item]], pace_s: float,
+          stop: Callable[[], bool], *, now: Callable[[], float] = time.monotonic,
+          sleep: Callable[[float], None] = time.sleep) -> Callable[[str | None, float | None], Item | None]:
+    """``recv`` for a role that takes its inputs in batches (:attr:`Role.PACE_S`): what has queued
+    is handed out one batch at a time, at most one batch every ``pace_s``; between batches it
+    sleeps, woken by no sample, until the next batch is due, the caller's deadline passes or
+    ``stop`` (looked at every :data:`NAP_S`). With nothing queued when a batch is due, it waits
+    for the next item as ``recv`` does, and the next batch is due a pace after that item."""
+    batch: collections.deque[Item] = collections.deque()
+    due = -math.inf
+
+    def take(wait_on: str | None, deadline: float | None) -> Item | None:
+        nonlocal due
+        if batch:
+            return batch.popleft()
+        t = now()
+        until = due if deadline is None else min(due, deadline)
+        while t < until and not stop():
+            sleep(min(until - t, NAP_S))
+            t = now()
+        if deadline is not None and t >= deadline:
+            return None
+        due = t + pace_s
+        batch.extend(drain())
+        if batch:
+            return batch.popleft()
+        item = recv(wait_on, deadline)  # nothing queued: wait for the next item
+        due = now() + pace_s  # and the next batch a pace after it
+        return item
+    return take
