@@ -4,14 +4,15 @@ serialiser, and ``chatterfree run`` with and without ``--ros2`` (docs/ros2.md, d
 Usage: python tools/ros2_bench.py [--repeats 2] [--paper-duration 20] [--ring 64] [--ring-duration 5] [--out DIR]
 
 Rows are interleaved (without, with, without, with, ...) so that the load of the machine falls on
-both alike; each prints the world's ticks/s (summary.json) and, with --ros2, the bridge's own CPU
-per tick (its last line). Nothing here is asserted: these are figures to read next to each other.
+both alike; each prints the world's ticks/s (summary.json), the 1-minute load average before and
+after the run and, with --ros2, the bridge's own CPU per tick (its last line). Nothing here is asserted: these are figures to read next to each other.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import subprocess
 import sys
@@ -64,9 +65,11 @@ def encode_costs(n_iter: int = 2000) -> list[str]:
 def run_once(scenario: Path, out: Path, ros2: bool) -> dict[str, object]:
     cmd = [sys.executable, "-m", "chatterfree", "run", str(scenario), "--out", str(out), "--quiet", "--no-figures",
            "--deadline", "30", "--startup-timeout", "300"] + (["--ros2"] if ros2 else [])
+    load = os.getloadavg()[0]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     summary = json.loads((out / "summary.json").read_text())
-    row: dict[str, object] = {"code": r.returncode, "ticks_per_s": summary.get("ticks_per_s"), "ros2": ros2}
+    row: dict[str, object] = {"code": r.returncode, "ticks_per_s": summary.get("ticks_per_s"), "ros2": ros2,
+                              "load_1min": f"{load:.1f} -> {os.getloadavg()[0]:.1f}"}
     if ros2:
         log = (out / "logs" / "ros2.log").read_text()
         m = re.search(r"published (\d+) ticks .*?(\d+) dropped, (\d+) us CPU per tick", log)
