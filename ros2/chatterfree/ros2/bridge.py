@@ -29,7 +29,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from chatterfree.consensus.scenario import Scenario
 from chatterfree.runtime import exits
@@ -163,28 +163,24 @@ class Bridge(Role):
 
     def on_clock(self, msg: wire.Clock, item: Item) -> None:
         if self._admit("clock", msg, item, self.clock_guard):
-            k = msg.k
-            applied = self._applied.pop(k, None)
-            if applied is None:
-                self._hold(self._clocks, k, msg)
-            else:
-                self._pair(k, msg, applied)
+            self._half(msg.k, msg, self._clocks, self._applied)
 
     def on_applied(self, msg: wire.Applied, item: Item) -> None:
         if self._admit("applied", msg, item, self.applied_guard):
-            k = msg.k
-            clock = self._clocks.pop(k, None)
-            if clock is None:
-                self._hold(self._applied, k, msg)
-            else:
-                self._pair(k, clock, msg)
+            self._half(msg.k, msg, self._applied, self._clocks)
 
-    @staticmethod
-    def _hold(pending: dict[int, wire.Clock] | dict[int, wire.Applied], k: int, msg: wire.Clock | wire.Applied) -> None:
-        """Keep one half of tick k until the other comes; a tick whose other half the ring lost never pairs."""
-        pending[k] = msg  # type: ignore[assignment]
-        while len(pending) > RING:
-            pending.pop(min(pending))
+    def _half(self, k: int, msg: wire.Clock | wire.Applied, mine: dict[int, Any], other: dict[int, Any]) -> None:
+        """One half of tick k: publish the tick if the other is in, else keep it until that comes
+        (a tick whose other half the ring lost never pairs)."""
+        partner = other.pop(k, None)
+        if partner is None:
+            mine[k] = msg
+            while len(mine) > RING:
+                mine.pop(min(mine))
+        elif isinstance(msg, wire.Clock):
+            self._pair(k, msg, partner)
+        else:
+            self._pair(k, partner, msg)
 
     def _pair(self, k: int, clock: wire.Clock, applied: wire.Applied) -> None:
         """Both halves of tick k are in: publish it; the halves held of older ticks never pair now."""
