@@ -8,7 +8,9 @@ format (keys, liveliness tokens, attachments) or the DDS bridge's.
 
 It never makes the lockstep wait: the world publishes its per-tick keys with DROP congestion
 control, and this role reads them on ring channels of :data:`RING` samples (a mirror that keeps
-up gets every tick; one that falls behind loses the oldest, which are counted as dropped). A
+up gets every tick; one that falls behind loses the oldest, which are counted as dropped). It
+takes them in batches (:attr:`Bridge.PACE_S`): a tick goes out at most 20 ms after it came, and
+the bridge's thread wakes once for all the ticks of that time rather than once for each. A
 bridge that joins late first gets the ticks the world still keeps in its cache. Tick k is
 published once its clock (the poses p_k) and its applied (the twist u_k) are both there; the
 run's final poses (tick K, from ``done``) are always published, after the ticks it still holds.
@@ -27,7 +29,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from chatterfree.consensus.scenario import Scenario
 from chatterfree.runtime import exits
@@ -80,7 +82,7 @@ class BridgeStats:
     last_tick: int | None = None
     dropped: int = 0  # ticks between the first and the last published that were never published
     final: bool = False  # the run's final poses were published
-    cpu_s: float = 0.0  # CPU of this process spent publishing the ticks (encode, put)
+    cpu_s: float = 0.0  # CPU of the bridge's thread spent publishing the ticks (encode, put)
     started: float = field(default_factory=time.process_time)
 
     def line(self, rejected: dict[str, int]) -> str:
@@ -102,12 +104,16 @@ class _ReadOnly:
 
 class Bridge(Role):
     role = "ros2"
+    #: the ticks that came in meanwhile are published every 20 ms, not one wake-up per tick: at 250
+    #: ticks/s a wake-up for five (the bridge's CPU per tick about a third lower, docs/performance.md)
+    PACE_S = 0.02
 
     def __init__(self, cfg: BridgeConfig, sc: Scenario, ros: RosOut, *, now: Callable[[], float] = time.monotonic,
-                 cpu: Callable[[], float] = time.process_time) -> None:
+                 cpu: Callable[[], float] = time.thread_time) -> None:
         super().__init__(_ReadOnly(), wire.Ctx(robots=sc.n, edges=len(sc.edge_list)), now)
         self.cfg, self.sc, self.ros = cfg, sc, ros
         self.topics = RunTopics(sc.n, cfg.namespace, cmd_vel=cfg.cmd_vel)
+        self._tick_topics = self.topics.topics()  # in the order of RunTopics.payloads
         self.dt_ns = sc.dt * 1e9
         self.stats = BridgeStats()
         self.world = WorldWatch(cfg.run, sc.ticks, now)
@@ -157,26 +163,34 @@ class Bridge(Role):
 
     def on_clock(self, msg: wire.Clock, item: Item) -> None:
         if self._admit("clock", msg, item, self.clock_guard):
-            self._clocks[msg.k] = msg
-            self._pair(msg.k)
+            self._half(msg.k, msg, self._clocks, self._applied)
 
     def on_applied(self, msg: wire.Applied, item: Item) -> None:
         if self._admit("applied", msg, item, self.applied_guard):
-            self._applied[msg.k] = msg
-            self._pair(msg.k)
+            self._half(msg.k, msg, self._applied, self._clocks)
 
-    def _pair(self, k: int) -> None:
-        clock, applied = self._clocks.get(k), self._applied.get(k)
-        if clock is None or applied is None:
-            for pending in (self._clocks, self._applied):  # a tick whose other half the ring lost never pairs
-                while len(pending) > RING:
-                    pending.pop(min(pending))
-            return
+    def _half(self, k: int, msg: wire.Clock | wire.Applied, mine: dict[int, Any], other: dict[int, Any]) -> None:
+        """One half of tick k: publish the tick if the other is in, else keep it until that comes
+        (a tick whose other half the ring lost never pairs)."""
+        partner = other.pop(k, None)
+        if partner is None:
+            mine[k] = msg
+            while len(mine) > RING:
+                mine.pop(min(mine))
+        elif isinstance(msg, wire.Clock):
+            self._pair(k, msg, partner)
+        else:
+            self._pair(k, partner, msg)
+
+    def _pair(self, k: int, clock: wire.Clock, applied: wire.Applied) -> None:
+        """Both halves of tick k are in: publish it; the halves held of older ticks never pair now."""
         self._publish(k, clock.poses, clock.leader, applied.u)
         for pending in (self._clocks, self._applied):
-            for old in [j for j in pending if j <= k]:
-                del pending[old]
-        self._maybe_end()
+            if pending:
+                for old in [j for j in pending if j <= k]:
+                    del pending[old]
+        if self.done is not None:
+            self._maybe_end()
 
     def on_done(self, msg: wire.Done, item: Item) -> None:
         """The run is over: publish its final poses once the ticks still queued before it are out
@@ -219,8 +233,9 @@ class Bridge(Role):
         else:
             s.dropped += k - s.last_tick - 1
         s.last_tick = k
-        for topic, payload in self.topics.tick(round(k * self.dt_ns), poses, leader, u):
-            self.ros.publish(topic, payload)
+        publish = self.ros.publish
+        for topic, payload in zip(self._tick_topics, self.topics.payloads(round(k * self.dt_ns), poses, leader, u)):
+            publish(topic, payload)
         s.published += 1
         s.cpu_s += self._cpu() - t0
         if self.done is not None:
