@@ -42,9 +42,13 @@ from typing import Any
 
 #: The roles forked from the server (the others, such as the viewer, are spawned).
 FORKED_ROLES = ("world", "leader", "follower", "record")
-#: What the server imports before it forks (each child imports the rest of its role itself).
-PRELOAD = ("numpy", "zenoh", "zenoh.ext", "chatterfree.orchestrator.cli", "chatterfree.agents.follower",
-           "chatterfree.agents.leader", "chatterfree.world.lockstep", "chatterfree.recorder.recorder")
+#: What the server imports before it forks (each child imports the rest of its role itself): the
+#: role modules and what every role process imports after them (numpy.random at its first
+#: ``np.random``, the role's security flags, runpy): what a child imports is private to it, 2 MB
+#: of a follower's 12-14 MB when these three were its own (docs/scaling.md).
+PRELOAD = ("numpy", "numpy.random", "zenoh", "zenoh.ext", "runpy", "chatterfree.orchestrator.cli",
+           "chatterfree.orchestrator.secureflags", "chatterfree.agents.follower", "chatterfree.agents.leader",
+           "chatterfree.world.lockstep", "chatterfree.recorder.recorder")
 #: The server's own environment on top of the orchestrator's: numpy's BLAS thread pool of one
 #: thread, so that the server is single-threaded when it forks (the children get the
 #: orchestrator's environment back).
