@@ -44,8 +44,8 @@ from .swarm import Swarm
 from .watch import RunWatch, StartupReport, WatchConfig, declare
 
 PROCESS_MB = 60.0  # resident memory of one spawned role process, measured here (54-56 MB each)
-#: what one role process forked from the fork server adds (its PSS: 13-14 MB at N = 4 and falling
-#: as more processes share the server's pages, `chatterfree bench`), with room to spare
+#: what one role process forked from the fork server adds (its PSS: 11-12.3 MB at N = 4 and 64,
+#: docs/scaling.md; the world is larger), with room to spare
 FORKED_PROCESS_MB = 25.0
 
 #: What the orchestrator adds to the recorder's summary.json of a local run (``summarize`` of
