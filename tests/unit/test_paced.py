@@ -10,7 +10,7 @@ from __future__ import annotations
 from functools import partial
 
 import pytest
-from test_realtime import RUN, control, ref, short, token
+from test_realtime import RUN, control, joined, ref, short
 
 from chatterfree.orchestrator.cli import build_parser, role_config
 from chatterfree.orchestrator.launch.plan import plan
@@ -22,13 +22,7 @@ from support.roles import Clock, Outbox
 
 def started(sc, barrier) -> tuple[World, Outbox, Clock]:
     out, now = Outbox(), Clock(50.0)
-    w = World(WorldConfig(run=RUN, record=False, deadline=2.0), sc, out, now=now, barrier=barrier)
-    w.handle(token("leader", 0, "b0"))
-    for i in range(1, sc.n + 1):
-        w.handle(token("follower", i, f"d{i}"))
-    w.handle(ref(sc, 0))
-    assert [c.k for c in out.of(wire.Clock)] == [0]
-    return w, out, now
+    return joined(World(WorldConfig(run=RUN, record=False, deadline=2.0), sc, out, now=now, barrier=barrier), out, now, sc)
 
 
 def answer(w: World, sc, k: int, robots=None) -> None:

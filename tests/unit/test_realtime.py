@@ -47,15 +47,20 @@ def control(i: int, k: int, u=(0.5, 0.1)) -> Item:
     return item("control", keys.control(RUN, i), wire.control(k, i, u), f"d{i}")
 
 
-def started(sc, speed: float = 1.0, max_missed: int | None = None):
-    out, now = Outbox(), Clock(50.0)
-    w = realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=now, realtime=RealtimeConfig(speed, max_missed))
+def joined(w: World, out: Outbox, now: Clock, sc) -> tuple[World, Outbox, Clock]:
+    """``w`` after the leader's and every follower's token and the reference of tick 0: tick 0 is out."""
     w.handle(token("leader", 0, "b0"))
     for i in range(1, sc.n + 1):
         w.handle(token("follower", i, f"d{i}"))
     w.handle(ref(sc, 0))
     assert [c.k for c in out.of(wire.Clock)] == [0]
     return w, out, now
+
+
+def started(sc, speed: float = 1.0, max_missed: int | None = None):
+    out, now = Outbox(), Clock(50.0)
+    return joined(realtime_world(WorldConfig(run=RUN, record=False), sc, out, now=now, realtime=RealtimeConfig(speed, max_missed)),
+                  out, now, sc)
 
 
 def boundary(w: World, now: Clock, sc, *, with_ref: bool = True) -> wire.Applied:
