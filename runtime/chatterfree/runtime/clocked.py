@@ -46,7 +46,11 @@ class Clocked(Role):
 
     def subscriptions(self) -> list[Sub]:
         run = self.run_id
-        return [Sub(keys.clock(run), "clock", capacity=256), Sub(keys.done(run), "done", "watch"),
+        # recover: the world publishes its clock with DROP congestion control (it never waits for a
+        # slow reader), so a clock can be lost when the router's queue to this process is full (a
+        # flood of other samples); the world waits for this role's answer to that very clock, so
+        # it is fetched again from the world's cache once the publisher's heartbeat shows it missed
+        return [Sub(keys.clock(run), "clock", "recover", capacity=256), Sub(keys.done(run), "done", "watch"),
                 Sub(keys.alive_prefix(run, "world", 0), "world", "tokens"), Sub(self.own_key, "own", "watch")]
 
     def screen(self, tag: str, msg: wire.Clock, item: Item) -> str | None:
