@@ -95,10 +95,14 @@ def run_local(items: list[tuple[int, str, str]], workers: int) -> Iterator[tuple
     pool = ctx.Pool(workers, initializer=_worker_init)
     try:
         yield from pool.imap_unordered(safe_task, items, chunksize=1)
-        pool.close()
-    finally:
+    except BaseException:  # Ctrl-C, an error, or the consumer stopped early: stop the workers now
         pool.terminate()
         pool.join()
+        raise
+    # every run is in: each worker takes its end marker and exits. A SIGTERM here (terminate) can
+    # kill a worker while it holds the task queue's lock, and the other then waits on it forever
+    pool.close()
+    pool.join()
 
 
 def run_dask(items: list[tuple[int, str, str]], address: str, window: int) -> Iterator[tuple[int, dict[str, Any] | None, str]]:
