@@ -467,3 +467,31 @@ def test_messages_cross_processes(router: Link, endpoint: str, run: str) -> None
         if child.poll() is None:
             child.kill()
             child.wait(timeout=5.0)
+
+
+_SEGMENTS_OF_A_ROUTER_AND_CLIENT = """
+import os, sys
+from chatterfree.transport.session import free_tcp_endpoint, open_session
+ep = free_tcp_endpoint()
+extra = {"transport/shared_memory/enabled": True} if sys.argv[1] == "on" else None
+router = open_session(mode="router", listen=[ep], settings=extra)
+client = open_session(mode="client", connect=[ep], settings=extra)
+with open(f"/proc/{os.getpid()}/maps") as maps:
+    print(len({line.split()[-1] for line in maps if line.rstrip().endswith(".zenoh")}))
+client.close(); router.close()
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs /proc")
+def test_sessions_keep_zenohs_shared_memory_off() -> None:
+    """Zenoh's shared memory (its default) maps a segment per session on a router, which refused
+    local sessions beyond about 360 here; ours are opened with it off and map none, while the
+    same pair with it on maps segments. Each pair runs in a fresh process: a process that once
+    turned it on keeps its segments."""
+    def segments(mode: str) -> int:
+        out = subprocess.run([sys.executable, "-c", _SEGMENTS_OF_A_ROUTER_AND_CLIENT, mode],
+                             capture_output=True, text=True, timeout=25, check=True)
+        return int(out.stdout.split()[-1])
+    assert json.loads(build_config(mode="client").get_json("transport/shared_memory/enabled")) is False
+    assert segments("off") == 0
+    assert segments("on") > 0

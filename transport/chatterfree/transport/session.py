@@ -13,7 +13,9 @@ Precedence when ``config_file`` (json5) is given, highest first:
    ``connect/exit_on_failure`` = true, ``listen/exit_on_failure`` = true,
    ``connect/retry`` = 100 ms doubling to 1 s, ``scouting/delay`` = 0,
    ``transport/link/tx/lease`` = 60 s: measured here, a client stopped for 15 s kept its
-   session and liveliness token only when both ends announced a lease longer than the stop).
+   session and liveliness token only when both ends announced a lease longer than the stop;
+   ``transport/shared_memory/enabled`` = false: with it on, a router refused local sessions
+   beyond about 360).
 
 Measured with zenoh 1.10.2: a taken/unassignable listen port raises ``ZError``
 at once.  A refused client connect raises at once with zenoh's own defaults,
@@ -204,6 +206,12 @@ def build_config(
         # a process stopped for up to a minute (SIGSTOP, a debugger, a swapped-out VM) keeps its
         # session: both ends must announce the long lease, each expires the other on it
         "transport/link/tx/lease": LEASE_MS,
+        # measured with zenoh 1.10.2: with shared memory on (zenoh's default), a router on this
+        # host refuses new local sessions once it holds about 360 (a GENERIC close in answer to
+        # their OpenSyn; each session maps a segment of its own), so a swarm of 512 never starts.
+        # Off, messages above 3 kB (a clock of N >= 100) cross the loopback socket instead of a
+        # segment, and a follower holds about 2 MB less (docs/scaling.md)
+        "transport/shared_memory/enabled": False,
     }
     for key, value in ours.items():
         if config_file is None or not _is_set(cfg, default, key):
