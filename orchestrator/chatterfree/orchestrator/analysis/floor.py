@@ -56,15 +56,17 @@ def payload_sizes(n: int) -> dict[str, int]:
 def role_member(endpoint: str, run: str, index: int, size: int, open_timeout: float = 30.0) -> int:
     """Child: follower ``index`` (0-based) or the leader (index N): answer every clock with ``size``
     bytes; its session must open within ``open_timeout`` s (the floor's start-up timeout, which
-    grows with N: hundreds of members start at once)."""
+    grows with N: hundreds of members start at once). Until its first clock it waits as long as
+    the start-up may last (the others are still starting), then at most MEMBER_IDLE_S between clocks."""
     import zenoh
 
     from chatterfree.transport.session import open_session
 
     last_heard = [time.monotonic()]
+    idle_limit = [max(MEMBER_IDLE_S, open_timeout)]
 
     def idle_watchdog() -> None:
-        while time.monotonic() - last_heard[0] < MEMBER_IDLE_S:
+        while time.monotonic() - last_heard[0] < idle_limit[0]:
             time.sleep(1.0)
         os._exit(4)
 
@@ -78,6 +80,7 @@ def role_member(endpoint: str, run: str, index: int, size: int, open_timeout: fl
         while True:
             k = _CLOCK_HEAD.unpack_from(clock.recv().payload.to_bytes())[0]
             last_heard[0] = time.monotonic()
+            idle_limit[0] = MEMBER_IDLE_S
             if k == STOP:
                 return 0
             up.put(_REPLY_HEAD.pack(k, index) + body)
@@ -146,16 +149,22 @@ def measure_lockstep(n: int, ticks: int, warmup: int = 50, *, startup_timeout: f
                    repr(startup_timeout)]
             procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         present: set[str] = set()
+        next_look = 0.0  # when the members' exits are looked at next (a waitpid each: not every 5 ms)
         while len(present) < members:
             sample = alive.try_recv()
             if sample is not None:
                 present.add(str(sample.key_expr))
-            elif time.monotonic() - t_spawn > startup_timeout:
+                continue
+            now = time.monotonic()
+            if now - t_spawn > startup_timeout:
                 raise RuntimeError(f"floor: only {len(present)} of {members} processes came up within {startup_timeout:g} s")
-            elif any(p.poll() is not None for p in procs):
-                raise RuntimeError("floor: a member process exited during start-up")
-            else:
-                time.sleep(0.005)
+            if now >= next_look:
+                next_look = now + 0.25
+                gone = next((i for i, p in enumerate(procs) if p.poll() is not None), None)
+                if gone is not None:
+                    raise RuntimeError(f"floor: member {gone} of {members} exited (code {procs[gone].returncode}) "
+                                       f"during start-up, {len(present)} up after {now - t_spawn:.1f} s")
+            time.sleep(0.005)
         startup_s = time.monotonic() - t_spawn
         resender = _Resender(clock, up, time.monotonic() + run_timeout)
         resender.start()
