@@ -74,12 +74,13 @@ def ring_scenario(n: int, duration: float, **kw):
 
 # ------------------------------------------------------------------------------ (c) co-sim
 def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, startup_timeout: float | None = None,
-                   toml_text: str | None = None, name: str | None = None, spawn: bool = False) -> dict:
+                   toml_text: str | None = None, name: str | None = None, spawn: bool = False,
+                   deadline: float | None = None) -> dict:
     """One ``chatterfree run`` of the ring scenario (or of ``toml_text``) as a subprocess (with
     ``--spawn`` when ``spawn``: no fork server); returns its measurements: rates and CPU (see the
     module docstring), peak memory (the sum, and each role process's PSS and USS), the bytes the
     world (the router) received and sent per tick on its TCP connections, and the start-up split seen from a Zenoh client
-    of this process (see :func:`startup_split`)."""
+    of this process (see :func:`startup_split`). ``deadline``: the world's tick deadline (``--deadline``; default 2 s)."""
     from chatterfree.orchestrator.launch.harness import CosimProcess
     from chatterfree.orchestrator.launch.plan import startup_timeout_for
     from chatterfree.transport import keys
@@ -92,7 +93,7 @@ def run_cosim_once(n: int, duration: float, *, record: bool, workdir: Path, star
     out = workdir / run_id
     ep = free_tcp_endpoint()
     flags = ["--quiet", "--no-figures", "--startup-timeout", repr(startup_timeout), *([] if record else ["--no-record"]),
-             *(["--spawn"] if spawn else [])]
+             *(["--spawn"] if spawn else []), *([] if deadline is None else ["--deadline", repr(deadline)])]
     load_before = os.getloadavg()[0]
     t_launch_boot = time.clock_gettime(time.CLOCK_BOOTTIME)
     t_launch = time.monotonic()
@@ -332,12 +333,21 @@ def measure_startup(repeats: int, duration: float | None, workdir: Path) -> dict
 
 
 # ------------------------------------------------------------------------------ (e) big swarms
+BIG_DEADLINE_S_PER_ROBOT = 0.02  # one tick of N robots costs about N ms of CPU on 2 cores (1.5 s at N = 512)
+
+
+def big_deadline(n: int) -> float:
+    """The tick deadline of a big run: the default 2 s, or longer where a tick itself takes seconds
+    on this machine (N = 512 missed 766 controls with 2 s, every tick still completing)."""
+    return max(2.0, BIG_DEADLINE_S_PER_ROBOT * n)
+
+
 def measure_big(ns, workdir: Path, spawned_ns=BIG_SPAWNED_N) -> list[dict]:
     """Ring runs of ``BIG_DURATION`` s with recording, one each, forked from the fork server, and
     for ``spawned_ns`` spawned too (``--spawn``): start-up, memory, rate, missed controls, bytes per tick."""
     rows = []
     for n, spawn in [(n, False) for n in ns] + [(n, True) for n in spawned_ns if n in ns]:
-        res = run_cosim_once(n, BIG_DURATION, record=True, workdir=workdir, spawn=spawn)
+        res = run_cosim_once(n, BIG_DURATION, record=True, workdir=workdir, spawn=spawn, deadline=big_deadline(n))
         st = res["startup"]
         log(f"big N={n} ({res.get('launcher')}): {res.get('ticks_per_s') or 0:.0f} ticks/s, missed {res.get('missed_controls')}, "
             f"first tick at {_fmt(st['first_tick'], '.1f')} s, exit at {st['exit']:.1f} s, peak RSS {res['peak_rss_mb']:.0f} MB "
@@ -348,6 +358,7 @@ def measure_big(ns, workdir: Path, spawned_ns=BIG_SPAWNED_N) -> list[dict]:
                                            f"{res.get('stderr_tail', '')[-200:]} {res.get('stdout_tail', '')[-200:]})"))
         row = _combine(n, True, [res])
         row["duration_s"] = BIG_DURATION
+        row["deadline_s"] = big_deadline(n)
         row["end_reason"] = res.get("end_reason")
         row["peak_processes"] = res["peak_processes"]
         row["exit_code"] = res["exit_code"]

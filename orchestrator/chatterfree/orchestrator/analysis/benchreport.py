@@ -114,12 +114,12 @@ def markdown(res: dict) -> str:
     if res.get("big"):
         lines += ["", f"Big swarms (ring, {BIG_DURATION:g} s simulated, recording, one run each; memory is the peak sum over "
                       "the orchestrator and all its processes; PSS splits shared pages among their sharers):", "",
-                  "| N | launcher | processes | completed | ticks/s | × floor | missed controls | first tick s | exit s | peak RSS MB | peak PSS MB | load |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| N | launcher | processes | completed | ticks/s | × floor | tick deadline s | missed controls | first tick s | exit s | peak RSS MB | peak PSS MB | load |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["big"]:
             s = r["startup"]
             lines.append(f"| {r['n']} | {r.get('launcher') or '–'} | {r['peak_processes']} | {'yes' if r['completed'] else 'no (exit ' + str(r['exit_code']) + ')'} | "
-                         f"{_fmt(r['ticks_per_s'])} | {_fmt(r.get('x_floor'), '.2f')} | {r['missed_controls']} | "
+                         f"{_fmt(r['ticks_per_s'])} | {_fmt(r.get('x_floor'), '.2f')} | {_fmt(r.get('deadline_s'), '.2f')} | {r['missed_controls']} | "
                          f"{_fmt(s['first_tick'], '.1f')} | {_fmt(s['exit'], '.1f')} | {_fmt(r['peak_rss_mb'])} | {_fmt(r['peak_pss_mb'])} | "
                          f"{_load(r['loadavg_1min'][0])} |")
     lines += scaling_tables(res)
