@@ -3,9 +3,14 @@ queued at most once per pace and sleeps in between, woken by no sample; on a fak
 
 from __future__ import annotations
 
+from chatterfree.agents.follower import Follower
+from chatterfree.agents.leader import Leader
+from chatterfree.orchestrator.launch.watch import RunWatch, WatchConfig
+from chatterfree.recorder.recorder import Recorder
 from chatterfree.ros2.bridge import Bridge
 from chatterfree.runtime.role import NAP_S, Role, paced
 from chatterfree.transport.link import Item
+from chatterfree.world.lockstep import World
 
 
 class Source:
@@ -86,6 +91,10 @@ def test_a_stop_ends_the_rest_within_a_nap():
     assert len(src.slept) == 1, "one nap, then the stop is seen, long before the pace of 5 s"
 
 
-def test_only_the_ros2_mirror_is_paced():
+def test_only_the_observers_are_paced():
+    """The ROS 2 mirror and the orchestrator's watch take their ticks in batches; no role of the
+    lockstep itself does (each of their ticks holds up the world)."""
     assert Role.PACE_S is None
     assert Bridge.PACE_S is not None and 0 < Bridge.PACE_S <= 0.05
+    assert RunWatch.PACE_S is not None and 0 < RunWatch.PACE_S <= WatchConfig.every_s
+    assert World.PACE_S is Follower.PACE_S is Leader.PACE_S is Recorder.PACE_S is None

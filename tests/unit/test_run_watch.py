@@ -59,7 +59,8 @@ def watch(children: Children, said: list[str] | None = None, ticks: list[int] | 
     now = Clock()
     startup = StartupReport(SERVICES, None if said is None else said.append, now(), now=now)
     role = RunWatch(WatchConfig(RUN, grace_s=5.0, recorder_grace_s=60.0), children, startup, Outbox(), wire.NO_CTX,
-                    progress=None if ticks is None else ticks.append, now=now, sleep=lambda s: None)
+                    progress=None if ticks is None else ticks.append, now=now,
+                    sleep=lambda s: setattr(now, "t", now.t + s))
     return role, now
 
 
@@ -146,7 +147,6 @@ def test_the_watch_ends_when_every_child_has_exited(children):
 def test_on_the_one_loop_a_stop_ends_it_interrupted(children):
     role, now = watch(children)
     queued = [clock_item(3), token("world", 0)]
-    stops = iter([False, False, True])
 
     def recv(_tag: str | None, deadline: float | None) -> Item | None:
         if queued:
@@ -154,5 +154,6 @@ def test_on_the_one_loop_a_stop_ends_it_interrupted(children):
         now.t = max(now.t, deadline or now.t)
         return None
 
-    assert run(role, recv, lambda: [], lambda _tag: [], lambda: next(stops)) == exits.INTERRUPTED
+    # the stop comes once both items were taken (the paced loop looks at it while it rests too)
+    assert run(role, recv, lambda: [], lambda _tag: [], lambda: not queued) == exits.INTERRUPTED
     assert role.startup.running and role.startup.up == {("world", 0)}

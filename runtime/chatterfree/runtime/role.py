@@ -189,6 +189,11 @@ class Role:
         """SIGINT or SIGTERM: end as soon as the role can, with the interrupted exit code."""
         self.finish(exits.INTERRUPTED)
 
+    def nap(self, seconds: float) -> None:
+        """How a paced role rests between batches on the loop (:func:`paced`): on the clock that
+        :attr:`now` reads (a unit test's fake clock moves instead)."""
+        time.sleep(seconds)
+
     def finish(self, code: int) -> None:
         self.finished = True
         self.exit_code = code
@@ -209,7 +214,7 @@ def run(role: Role, recv: Callable[[str | None, float | None], Item | None], dra
     A role with :attr:`Role.PACE_S` takes what has arrived in batches (:func:`paced`)."""
     stopping = False
     if role.PACE_S is not None:
-        recv = paced(recv, drain, role.PACE_S, stop)
+        recv = paced(recv, drain, role.PACE_S, stop, now=role.now, sleep=role.nap)
     while not role.finished:
         if stop() and not stopping:
             stopping = True

@@ -117,6 +117,9 @@ class RunWatch(Role):
     """Progress and start-up from the clock and the tokens; the end of the run from the children's exits."""
 
     role = "orchestrator"
+    #: progress needs no tick at once: the clocks that came in this long are taken together
+    #: (the ring keeps the newest four), instead of a wake-up and a decode for every tick
+    PACE_S = 0.05
 
     def __init__(self, cfg: WatchConfig, children: Children, startup: StartupReport, out: Outbox, ctx: wire.Ctx, *,
                  progress: Callable[[int], None] | None = None, now: Callable[[], float] = time.monotonic,
@@ -129,6 +132,9 @@ class RunWatch(Role):
         self.waiting_on = "clock"
         self.on_raw("clock", self.on_clock)
         self.on_tokens("alive", lambda key, present: startup.token(cfg.run, key, present))
+
+    def nap(self, seconds: float) -> None:
+        self.sleep(seconds)
 
     def subscriptions(self) -> list[Sub]:
         return [Sub(keys.clock(self.cfg.run), "clock", mode="ring", capacity=4),
