@@ -210,7 +210,7 @@ def build_config(
         # host refuses new local sessions once it holds about 360 (a GENERIC close in answer to
         # their OpenSyn; each session maps a segment of its own), so a swarm of 512 never starts.
         # Off, messages above 3 kB (a clock of N >= 100) cross the loopback socket instead of a
-        # segment, and a follower holds about 2 MB less (docs/scaling.md)
+        # segment, and a follower holds 2-4 MB less (docs/scaling.md)
         "transport/shared_memory/enabled": False,
     }
     for key, value in ours.items():
